@@ -1,0 +1,31 @@
+# Set-up and entry points. `make repro` and `make test` work on a fresh machine: they create the
+# virtual environment when it is missing and install the pinned packages first.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: setup repro test bench params clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+repro: setup
+	$(VENV)/bin/dvc repro
+
+test: setup
+	$(VENV)/bin/pytest -q
+
+bench: setup
+	$(PY) -m benchmarks
+
+# Compose conf/ into params.yaml (what `dvc exp run` does with Hydra enabled).
+params: setup
+	$(PY) -m shapepose.compose > params.yaml
+
+clean-venv:
+	rm -rf $(VENV)

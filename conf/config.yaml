@@ -1,0 +1,48 @@
+# Hydra source of truth. `params.yaml` is the composition of this file (committed; DVC writes it
+# again on `dvc exp run -S ...`). Groups: data (synth | pascal3d), profile (smoke | cpu | paper).
+defaults:
+  - _self_
+  - data: synth
+  - profile: cpu
+
+seed: 0
+
+# SO(3) bin sets to generate (one `rotation_bins@N` stage each); every `bins` below must be listed.
+bins:
+  sizes: [1, 8, 32, 72, 576]
+  method: hopf
+  alpha: 0.5          # soft label of the bins within beta of the ground truth (nearest bin gets 1)
+  beta_deg: null      # null: the grid's mean nearest-neighbour spacing
+
+voxelize:
+  resolution: 32
+
+# The embedding networks of Stage I (one `train_embedding@<kind>` stage each).
+embedding:
+  kinds: [disentangled, entangled]
+  dim: 1024           # disentangled: 512 shape + 512 pose; entangled: one 1024 vector
+  bins: 32
+  lr: 1.0e-4
+
+# The Stage II ablation table: one `train_regressor@<variant>` and `evaluate@<variant>` per row.
+# embedding: none (no embedding loss) | entangled | disentangled.
+ablations:
+  noemb-b1: {embedding: none, bins: 1}
+  noemb-b8: {embedding: none, bins: 8}
+  noemb-b32: {embedding: none, bins: 32}
+  noemb-b72: {embedding: none, bins: 72}
+  noemb-b576: {embedding: none, bins: 576}
+  entangled-b32: {embedding: entangled, bins: 32}
+  full-b32: {embedding: disentangled, bins: 32}
+
+# Stage II regression network; the profile sets its size (backbone, image size, epochs).
+regressor:
+  lr: 1.0e-4
+  jitter: 0.05        # box jitter, fraction of the object's size
+  blur_p: 0.2
+  val_fraction: 0.1   # held out of the training split for per-epoch validation
+  translation_bins: 3 # cubes per axis
+  pretrained_weights: null  # a local torchvision state_dict file (ImageNet), or null
+
+report:
+  qualitative_variant: full-b32

@@ -1,0 +1,214 @@
+# The pipeline: synthesize -> prepare -> voxelize / rotation_bins -> train_embedding -> embed_targets
+# -> train_regressor -> evaluate -> report. Each stage is one script in stages/ reading params.yaml.
+stages:
+  synthesize:
+    cmd: python stages/synthesize.py
+    deps:
+      - stages/synthesize.py
+      - src/shapepose/synth
+      - src/shapepose/geometry
+    params:
+      - seed
+      - data.name
+      - data.categories
+      - synth
+    outs:
+      - data/synth
+      - reports/figures/synth_samples.png:
+          cache: false
+      - reports/synth_stats.md:
+          cache: false
+
+  prepare:
+    cmd: python stages/prepare.py
+    deps:
+      - stages/prepare.py
+      - src/shapepose/data/pascal3d.py
+      - src/shapepose/data/crops.py
+      - src/shapepose/data/meshes.py
+      - ${data.root}
+    params:
+      - data
+      - prepare
+    outs:
+      - data/prepared/instances.parquet
+      - data/prepared/crops.npy
+      - data/prepared/cad
+    metrics:
+      - metrics/prepare.json:
+          cache: false
+
+  voxelize:
+    cmd: python stages/voxelize.py
+    deps:
+      - stages/voxelize.py
+      - src/shapepose/data/voxels.py
+      - data/prepared/cad
+    params:
+      - voxelize
+    outs:
+      - data/voxels
+      - reports/figures/voxels.png:
+          cache: false
+
+  rotation_bins:
+    foreach: ${bins.sizes}
+    do:
+      cmd: python stages/rotation_bins.py ${item}
+      deps:
+        - stages/rotation_bins.py
+        - src/shapepose/geometry/so3_grid.py
+      params:
+        - bins.method
+        - seed
+      outs:
+        - data/bins/so3_${item}.npy
+      metrics:
+        - metrics/bins/${item}.json:
+            cache: false
+
+  train_embedding:
+    foreach: ${embedding.kinds}
+    do:
+      cmd: python stages/train_embedding.py ${item}
+      deps:
+        - stages/train_embedding.py
+        - src/shapepose/models/embedding.py
+        - src/shapepose/train
+        - src/shapepose/losses.py
+        - src/shapepose/geometry
+        - src/shapepose/data/voxels.py
+        - data/voxels
+        - data/bins/so3_${embedding.bins}.npy
+      params:
+        - seed
+        - embedding
+        - bins.alpha
+        - bins.beta_deg
+        - device
+      outs:
+        - models/embedding/${item}
+      metrics:
+        - metrics/embedding/${item}.json:
+            cache: false
+      plots:
+        - metrics/train/embedding/${item}:
+            cache: false
+        - reports/figures/pose_independence_${item}.png:
+            cache: false
+
+  embed_targets:
+    foreach: ${embedding.kinds}
+    do:
+      cmd: python stages/embed_targets.py ${item}
+      deps:
+        - stages/embed_targets.py
+        - src/shapepose/models/embedding.py
+        - src/shapepose/data/voxels.py
+        - models/embedding/${item}
+        - data/voxels
+        - data/prepared/instances.parquet
+      params:
+        - device
+      outs:
+        - data/targets/${item}
+
+  train_regressor:
+    foreach: ${ablations}
+    do:
+      cmd: python stages/train_regressor.py ${key}
+      deps:
+        - stages/train_regressor.py
+        - src/shapepose/models
+        - src/shapepose/train
+        - src/shapepose/losses.py
+        - src/shapepose/geometry
+        - src/shapepose/data/crops.py
+        - data/prepared/instances.parquet
+        - data/prepared/crops.npy
+        - data/bins/so3_${item.bins}.npy
+        - data/targets
+      params:
+        - seed
+        - ablations.${key}
+        - regressor
+        - bins.alpha
+        - bins.beta_deg
+        - device
+      outs:
+        - models/regressor/${key}
+      plots:
+        - metrics/train/regressor/${key}:
+            cache: false
+
+  evaluate:
+    foreach: ${ablations}
+    do:
+      cmd: python stages/evaluate.py ${key}
+      deps:
+        - stages/evaluate.py
+        - src/shapepose/evaluation
+        - src/shapepose/models
+        - src/shapepose/data/crops.py
+        - models/regressor/${key}
+        - data/prepared/instances.parquet
+        - data/prepared/crops.npy
+        - data/targets
+      params:
+        - ablations.${key}
+        - device
+      outs:
+        - data/eval/${key}
+      metrics:
+        - metrics/eval/${key}.json:
+            cache: false
+      plots:
+        - metrics/eval/cdf/${key}.csv:
+            cache: false
+            x: error_deg
+            y: fraction
+
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - src/shapepose/reporting
+      - src/shapepose/synth/render.py
+      - metrics/eval
+      - metrics/embedding
+      - metrics/bins
+      - metrics/train
+      - data/eval
+      - data/targets
+      - data/prepared
+    params:
+      - ablations
+      - report
+      - data.name
+    outs:
+      - reports/tables:
+          cache: false
+      - reports/figures/qualitative.png:
+          cache: false
+      - reports/figures/failures_pose.png:
+          cache: false
+      - reports/figures/failures_retrieval.png:
+          cache: false
+      - reports/figures/error_cdf.png:
+          cache: false
+      - reports/figures/embedding_space.png:
+          cache: false
+      - reports/figures/training_curves.png:
+          cache: false
+
+plots:
+  - error_cdf:
+      template: linear
+      x: error_deg
+      y:
+        metrics/eval/cdf: fraction
+  - regressor_loss:
+      template: linear
+      x: step
+      y:
+        metrics/train/regressor: loss

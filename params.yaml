@@ -1,0 +1,89 @@
+seed: 0
+bins:
+  sizes:
+  - 1
+  - 8
+  - 32
+  - 72
+  - 576
+  method: hopf
+  alpha: 0.5
+  beta_deg: null
+voxelize:
+  resolution: 32
+embedding:
+  kinds:
+  - disentangled
+  - entangled
+  dim: 1024
+  bins: 32
+  lr: 0.0001
+  epochs: 8
+  samples_per_epoch: 5000
+  batch_size: 64
+  eval_samples: 2000
+ablations:
+  noemb-b1:
+    embedding: none
+    bins: 1
+  noemb-b8:
+    embedding: none
+    bins: 8
+  noemb-b32:
+    embedding: none
+    bins: 32
+  noemb-b72:
+    embedding: none
+    bins: 72
+  noemb-b576:
+    embedding: none
+    bins: 576
+  entangled-b32:
+    embedding: entangled
+    bins: 32
+  full-b32:
+    embedding: disentangled
+    bins: 32
+regressor:
+  lr: 0.0001
+  jitter: 0.05
+  blur_p: 0.2
+  val_fraction: 0.1
+  translation_bins: 3
+  pretrained_weights: null
+  backbone: resnet10
+  image_size: 64
+  epochs: 12
+  batch_size: 64
+report:
+  qualitative_variant: full-b32
+data:
+  name: synth
+  root: data/synth
+  categories:
+  - aeroplane
+  - bicycle
+  - boat
+  - bottle
+  - bus
+  - car
+  - chair
+  - diningtable
+  - motorbike
+  - sofa
+  - train
+  - tvmonitor
+profile: cpu
+device:
+  precision: bf16
+  workers: 2
+synth:
+  train_images: 2400
+  test_images: 900
+  width: 320
+  height: 240
+  max_objects: 3
+  cad_scale: 1
+prepare:
+  crop_size: 80
+  crop_margin: 0.15

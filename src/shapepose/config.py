@@ -1,0 +1,216 @@
+"""Typed schema of ``params.yaml`` and its validation.
+
+``conf/`` (Hydra) is the source of truth and ``params.yaml`` its committed composition. Every stage
+starts with :func:`load_params`, which checks keys and types against the dataclasses below and the
+values against what the method can run with; the first problem stops the stage with one message
+naming the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from shapepose.categories import CATEGORIES
+
+EMBEDDING_KINDS = ("disentangled", "entangled")
+VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
+BACKBONES = ("resnet10", "resnet18", "resnet34", "resnet50")
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+class ConfigError(ValueError):
+    """A bad value in params.yaml; the message names the key and what was expected."""
+
+
+@dataclass
+class DataConfig:
+    name: str = "synth"
+    root: str = "data/synth"
+    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+
+
+@dataclass
+class DeviceConfig:
+    precision: str = "bf16"
+    workers: int = 2
+
+
+@dataclass
+class SynthConfig:
+    train_images: int = 2400
+    test_images: int = 900
+    width: int = 320
+    height: int = 240
+    max_objects: int = 3
+    cad_scale: int = 1
+
+
+@dataclass
+class PrepareConfig:
+    crop_size: int = 80
+    crop_margin: float = 0.15
+
+
+@dataclass
+class BinsConfig:
+    sizes: list[int] = field(default_factory=lambda: [1, 8, 32, 72, 576])
+    method: str = "hopf"
+    alpha: float = 0.5
+    beta_deg: Optional[float] = None
+
+
+@dataclass
+class VoxelizeConfig:
+    resolution: int = 32
+
+
+@dataclass
+class EmbeddingConfig:
+    kinds: list[str] = field(default_factory=lambda: list(EMBEDDING_KINDS))
+    dim: int = 1024
+    bins: int = 32
+    lr: float = 1e-4
+    epochs: int = 8
+    samples_per_epoch: int = 5000
+    batch_size: int = 64
+    eval_samples: int = 2000
+
+
+@dataclass
+class RegressorConfig:
+    backbone: str = "resnet10"
+    image_size: int = 64
+    epochs: int = 12
+    batch_size: int = 64
+    lr: float = 1e-4
+    jitter: float = 0.05
+    blur_p: float = 0.2
+    val_fraction: float = 0.1
+    translation_bins: int = 3
+    pretrained_weights: Optional[str] = None
+
+
+@dataclass
+class Ablation:
+    embedding: str = "none"
+    bins: int = 32
+
+
+@dataclass
+class ReportConfig:
+    qualitative_variant: str = "full-b32"
+
+
+@dataclass
+class Config:
+    profile: str = "cpu"
+    seed: int = 0
+    data: DataConfig = field(default_factory=DataConfig)
+    device: DeviceConfig = field(default_factory=DeviceConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)
+    prepare: PrepareConfig = field(default_factory=PrepareConfig)
+    bins: BinsConfig = field(default_factory=BinsConfig)
+    voxelize: VoxelizeConfig = field(default_factory=VoxelizeConfig)
+    embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    regressor: RegressorConfig = field(default_factory=RegressorConfig)
+    ablations: dict[str, Ablation] = field(default_factory=dict)
+    report: ReportConfig = field(default_factory=ReportConfig)
+
+
+def _check(ok: bool, key: str, expected: str, got: Any) -> None:
+    if not ok:
+        raise ConfigError(f"params.yaml: '{key}' must be {expected}, got {got!r}")
+
+
+def validate(cfg: Config, check_root: bool = False) -> None:
+    """Check values beyond their types. ``check_root`` also requires ``data.root`` to exist."""
+    _check(cfg.data.name in ("synth", "pascal3d"), "data.name", "'synth' or 'pascal3d'", cfg.data.name)
+    unknown = [c for c in cfg.data.categories if c not in CATEGORIES]
+    _check(not unknown and len(cfg.data.categories) > 0, "data.categories",
+           f"a non-empty subset of {list(CATEGORIES)}", cfg.data.categories)
+    if check_root:
+        _check(Path(cfg.data.root).is_dir(), "data.root", "an existing directory", cfg.data.root)
+    _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
+           cfg.device.precision)
+    _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)
+    for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
+        value = getattr(cfg.synth, name)
+        _check(value >= 1, f"synth.{name}", ">= 1", value)
+    _check(cfg.prepare.crop_size >= 16, "prepare.crop_size", ">= 16", cfg.prepare.crop_size)
+    _check(0 <= cfg.prepare.crop_margin < 1, "prepare.crop_margin", "in [0, 1)", cfg.prepare.crop_margin)
+    _check(len(cfg.bins.sizes) > 0 and all(n >= 1 for n in cfg.bins.sizes), "bins.sizes",
+           "a non-empty list of positive bin counts", cfg.bins.sizes)
+    _check(cfg.bins.method in ("hopf", "super_fibonacci"), "bins.method",
+           "'hopf' or 'super_fibonacci'", cfg.bins.method)
+    _check(0 <= cfg.bins.alpha <= 1, "bins.alpha", "in [0, 1]", cfg.bins.alpha)
+    _check(cfg.bins.beta_deg is None or cfg.bins.beta_deg > 0, "bins.beta_deg", "null or > 0",
+           cfg.bins.beta_deg)
+    _check(cfg.voxelize.resolution == 32, "voxelize.resolution",
+           "32 (the embedding network's input size)", cfg.voxelize.resolution)
+    _check(all(k in EMBEDDING_KINDS for k in cfg.embedding.kinds), "embedding.kinds",
+           f"a subset of {EMBEDDING_KINDS}", cfg.embedding.kinds)
+    _check(cfg.embedding.dim >= 2 and cfg.embedding.dim % 2 == 0, "embedding.dim",
+           "an even number >= 2", cfg.embedding.dim)
+    _check(cfg.embedding.bins in cfg.bins.sizes, "embedding.bins",
+           f"one of bins.sizes {list(cfg.bins.sizes)}", cfg.embedding.bins)
+    for section, names in (("embedding", ("epochs", "samples_per_epoch", "batch_size", "eval_samples")),
+                           ("regressor", ("image_size", "epochs", "batch_size", "translation_bins"))):
+        for name in names:
+            value = getattr(getattr(cfg, section), name)
+            _check(value >= 1, f"{section}.{name}", ">= 1", value)
+    for section in ("embedding", "regressor"):
+        lr = getattr(cfg, section).lr
+        _check(lr > 0, f"{section}.lr", "> 0", lr)
+    r = cfg.regressor
+    _check(r.backbone in BACKBONES, "regressor.backbone", f"one of {BACKBONES}", r.backbone)
+    _check(0 <= r.jitter < 0.5, "regressor.jitter", "in [0, 0.5)", r.jitter)
+    _check(0 <= r.blur_p <= 1, "regressor.blur_p", "in [0, 1]", r.blur_p)
+    _check(0 < r.val_fraction < 0.5, "regressor.val_fraction", "in (0, 0.5)", r.val_fraction)
+    _check(r.pretrained_weights is None or Path(r.pretrained_weights).is_file(),
+           "regressor.pretrained_weights", "null or an existing file", r.pretrained_weights)
+    _check(len(cfg.ablations) > 0, "ablations", "at least one variant", dict(cfg.ablations))
+    for name, ab in cfg.ablations.items():
+        _check(ab.embedding in VARIANT_EMBEDDINGS, f"ablations.{name}.embedding",
+               f"one of {VARIANT_EMBEDDINGS}", ab.embedding)
+        _check(ab.embedding == "none" or ab.embedding in cfg.embedding.kinds,
+               f"ablations.{name}.embedding",
+               f"an embedding network that is trained (embedding.kinds = {list(cfg.embedding.kinds)})",
+               ab.embedding)
+        _check(ab.bins in cfg.bins.sizes, f"ablations.{name}.bins",
+               f"a bin set that is generated (bins.sizes = {list(cfg.bins.sizes)})", ab.bins)
+    _check(cfg.report.qualitative_variant in cfg.ablations, "report.qualitative_variant",
+           f"one of the ablations {list(cfg.ablations)}", cfg.report.qualitative_variant)
+
+
+def from_container(raw: Any, source: str = "params.yaml") -> Config:
+    """Merge a plain mapping into the typed schema (unknown keys and wrong types are errors)."""
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(Config), raw)
+        cfg = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None) or "?"
+        reason = str(exc).splitlines()[0]
+        raise ConfigError(f"{source}: bad key '{key}': {reason}") from None
+    assert isinstance(cfg, Config)
+    return cfg
+
+
+def load_params(path: str | Path = "params.yaml", check_root: bool = False) -> Config:
+    """Load and validate ``params.yaml``; raises :class:`ConfigError` with a one-line message."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: not found (run from the project root, or compose conf/ first)")
+    cfg = from_container(OmegaConf.load(path), str(path))
+    validate(cfg, check_root=check_root)
+    return cfg
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """The config as plain Python data (for logging and checkpoints)."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,22 @@
+"""Errors that reach the user, and the wrapper that turns them into one clear line and an exit code."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+from shapepose.config import ConfigError
+
+
+class DataError(ValueError):
+    """Bad input data; the message names the file, the field and what was expected."""
+
+
+def stage_main(fn: Callable[[], None]) -> None:
+    """Run a stage's ``main``: a :class:`ConfigError` or :class:`DataError` prints one line and
+    exits with status 2 instead of a traceback."""
+    try:
+        fn()
+    except (ConfigError, DataError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,1 @@
+"""Training runtime shared by both stages: device, precision, seeding, checkpoints, logging."""

@@ -58,6 +58,7 @@ stages:
       deps:
         - stages/rotation_bins.py
         - src/shapepose/geometry/so3_grid.py
+        - src/shapepose/geometry/rotations.py
       params:
         - bins.method
         - seed
@@ -123,15 +124,21 @@ stages:
         - src/shapepose/train
         - src/shapepose/losses.py
         - src/shapepose/geometry
-        - src/shapepose/data/crops.py
+        - src/shapepose/data/augment.py
+        - src/shapepose/data/prepared.py
+        - src/shapepose/evaluation/inference.py
+        - src/shapepose/evaluation/retrieval.py
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
+        - data/prepared/cad
         - data/bins/so3_${item.bins}.npy
         - data/targets
       params:
         - seed
         - ablations.${key}
         - regressor
+        - prepare
+        - embedding.dim
         - bins.alpha
         - bins.beta_deg
         - device
@@ -149,13 +156,18 @@ stages:
         - stages/evaluate.py
         - src/shapepose/evaluation
         - src/shapepose/models
-        - src/shapepose/data/crops.py
+        - src/shapepose/geometry
+        - src/shapepose/data/augment.py
+        - src/shapepose/data/prepared.py
         - models/regressor/${key}
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
-        - data/targets
+        - data/prepared/cad
       params:
         - ablations.${key}
+        - data.categories
+        - data.name
+        - regressor.batch_size
         - device
       outs:
         - data/eval/${key}

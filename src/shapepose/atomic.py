@@ -30,6 +30,7 @@ def atomic_path(target: str | os.PathLike, directory: bool = False) -> Iterator[
         tmp = Path(name)
     try:
         yield tmp
+        tmp.chmod(0o777 & ~_umask() if directory else 0o666 & ~_umask())
         if target.is_dir() and not target.is_symlink():
             shutil.rmtree(target)
         elif target.exists() or target.is_symlink():
@@ -41,6 +42,13 @@ def atomic_path(target: str | os.PathLike, directory: bool = False) -> Iterator[
         elif tmp.exists():
             tmp.unlink()
         raise
+
+
+def _umask() -> int:
+    """The process umask (mkstemp/mkdtemp create 0600/0700 paths; outputs get the usual modes)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_json(target: str | os.PathLike, payload: object) -> None:

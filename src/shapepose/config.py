@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from omegaconf import OmegaConf
+from omegaconf import MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from shapepose.categories import CATEGORIES
@@ -31,7 +31,7 @@ class ConfigError(ValueError):
 @dataclass
 class DataConfig:
     name: str = "synth"
-    root: str = "data/synth"
+    root: str = MISSING
     categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
 
 
@@ -134,8 +134,6 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     unknown = [c for c in cfg.data.categories if c not in CATEGORIES]
     _check(not unknown and len(cfg.data.categories) > 0, "data.categories",
            f"a non-empty subset of {list(CATEGORIES)}", cfg.data.categories)
-    if check_root:
-        _check(Path(cfg.data.root).is_dir(), "data.root", "an existing directory", cfg.data.root)
     _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
            cfg.device.precision)
     _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)
@@ -186,6 +184,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
                f"a bin set that is generated (bins.sizes = {list(cfg.bins.sizes)})", ab.bins)
     _check(cfg.report.qualitative_variant in cfg.ablations, "report.qualitative_variant",
            f"one of the ablations {list(cfg.ablations)}", cfg.report.qualitative_variant)
+    if check_root:
+        _check(Path(cfg.data.root).is_dir(), "data.root", "an existing directory", cfg.data.root)
 
 
 def from_container(raw: Any, source: str = "params.yaml") -> Config:
@@ -196,6 +196,8 @@ def from_container(raw: Any, source: str = "params.yaml") -> Config:
     except OmegaConfBaseException as exc:
         key = getattr(exc, "full_key", None) or "?"
         reason = str(exc).splitlines()[0]
+        if key == "data.root":
+            reason += " (set it to the dataset folder: -S data.root=/path/to/PASCAL3D+_release1.1)"
         raise ConfigError(f"{source}: bad key '{key}': {reason}") from None
     assert isinstance(cfg, Config)
     return cfg

@@ -1,0 +1,1 @@
+"""Evaluation with the standard protocol: metrics, retrieval and inference on crops."""

@@ -1,0 +1,1 @@
+"""Networks: the Stage I embedding network and the Stage II regression network."""

@@ -40,3 +40,27 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
     if optimizer is not None and state.get("optimizer") is not None:
         optimizer.load_state_dict(state["optimizer"])
     return state
+
+
+CHECKPOINT_ROOT = Path("checkpoints")
+
+
+def resume_path(stage: str, name: str) -> Path:
+    """Where a stage keeps its resumable checkpoint: outside DVC's outs (which DVC clears before a
+    stage runs), under ``checkpoints/<stage>/<name>.pt``."""
+    return CHECKPOINT_ROOT / stage / f"{name}.pt"
+
+
+def try_resume(path: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+               fingerprint: str) -> int:
+    """Resume from ``path`` when it was written by a run with the same ``fingerprint`` (a digest of
+    the settings and inputs); return the number of finished epochs (0 when starting afresh)."""
+    if not path.is_file():
+        return 0
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("extra", {}).get("fingerprint") != fingerprint:
+        return 0
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["epoch"])

@@ -1,0 +1,88 @@
+"""Network inputs for Stage II: square crops resampled in memory from the crop cache.
+
+The cache (``shapepose.data.crops``) holds, for every instance, a uint8 square crop of side
+``crop_side`` (original pixels) centred on ``(crop_cx, crop_cy)`` and resampled to ``S x S``: cache
+coordinate ``c`` in ``[0, S)`` is image coordinate ``crop_c - crop_side / 2 + c * crop_side / S``.
+The network sees a square box around the object (side ``max(w, h)`` times ``1 + 2 * INPUT_MARGIN``),
+jittered during training, cut out of the cached crop with ``roi_align``; blur is applied with
+probability ``blur_p``. The translation target is computed against the box actually used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import torch
+from torchvision.ops import roi_align
+from torchvision.transforms.functional import gaussian_blur
+
+from shapepose.geometry.camera import crop_translation
+
+INPUT_MARGIN = 0.05
+IMAGENET_MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+IMAGENET_STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+
+def object_boxes(df: pd.DataFrame) -> np.ndarray:
+    """The un-jittered network box of every row: (cx, cy, side) in image pixels, shape ``Nx3``."""
+    w = (df["x2"] - df["x1"]).to_numpy(np.float64)
+    h = (df["y2"] - df["y1"]).to_numpy(np.float64)
+    cx = (df["x1"].to_numpy(np.float64) + df["x2"].to_numpy(np.float64)) / 2
+    cy = (df["y1"].to_numpy(np.float64) + df["y2"].to_numpy(np.float64)) / 2
+    return np.stack([cx, cy, np.maximum(w, h) * (1 + 2 * INPUT_MARGIN)], axis=1)
+
+
+def jitter_boxes(df: pd.DataFrame, boxes: np.ndarray, amount: float,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Shift the centre by up to ``amount`` of the object's width/height and scale the side by up
+    to ``1 +- amount`` (the paper's 5% jitter of the object's dimension)."""
+    w = (df["x2"] - df["x1"]).to_numpy(np.float64)
+    h = (df["y2"] - df["y1"]).to_numpy(np.float64)
+    u = rng.uniform(-amount, amount, size=(len(boxes), 3))
+    out = boxes.copy()
+    out[:, 0] += u[:, 0] * w
+    out[:, 1] += u[:, 1] * h
+    out[:, 2] *= 1 + u[:, 2]
+    return out
+
+
+def translation_targets(df: pd.DataFrame, boxes: np.ndarray) -> np.ndarray:
+    """Up-to-scale translation of each object relative to its network box, ``Nx3`` float32."""
+    side = boxes[:, 2]
+    t = crop_translation(df["px"].to_numpy(np.float64), df["py"].to_numpy(np.float64),
+                         df["distance"].to_numpy(np.float64), boxes[:, 0] - side / 2,
+                         boxes[:, 1] - side / 2, side, side,
+                         (df["viewport"] * df["focal"]).to_numpy(np.float64))
+    return t.astype(np.float32)
+
+
+def cut_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
+              size: int) -> torch.Tensor:
+    """Resample the network boxes out of cached crops: ``(B,S,S,3) uint8 -> (B,3,size,size)`` float in
+    [0, 1]. ``cache_boxes``/``boxes`` are (cx, cy, side) in image pixels."""
+    s_cache = cache.shape[1]
+    scale = s_cache / cache_boxes[:, 2]
+    x0 = (boxes[:, 0] - boxes[:, 2] / 2 - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
+    y0 = (boxes[:, 1] - boxes[:, 2] / 2 - (cache_boxes[:, 1] - cache_boxes[:, 2] / 2)) * scale
+    side = boxes[:, 2] * scale
+    rois = np.stack([np.arange(len(boxes)), x0, y0, x0 + side, y0 + side], axis=1)
+    images = cache.permute(0, 3, 1, 2).float().div_(255.0)
+    return roi_align(images, torch.from_numpy(rois).float(), output_size=size, spatial_scale=1.0,
+                     sampling_ratio=2, aligned=True)
+
+
+def random_blur(images: torch.Tensor, p: float, rng: np.random.Generator) -> torch.Tensor:
+    """Gaussian-blur each image with probability ``p`` (sigma 0.5-1.5 px), in place of a copy."""
+    chosen = np.flatnonzero(rng.random(len(images)) < p)
+    if len(chosen) == 0:
+        return images
+    out = images.clone()
+    for i in chosen:
+        sigma = float(rng.uniform(0.5, 1.5))
+        out[i] = gaussian_blur(images[i], kernel_size=5, sigma=sigma)
+    return out
+
+
+def normalize(images: torch.Tensor) -> torch.Tensor:
+    """ImageNet normalisation (the pretrained backbones expect it; harmless from scratch)."""
+    return (images - IMAGENET_MEAN.to(images.device)) / IMAGENET_STD.to(images.device)

@@ -1,0 +1,116 @@
+"""CAD models and the normalised CAD store written by the ``prepare`` stage.
+
+The store (``data/prepared/cad/``) holds one OFF file per model, named
+``{shape_id:03d}_{category}_{cad_index + 1:02d}.off``, and ``models.json`` listing ``shape_id``,
+``category``, ``cad_index``, ``file``, ``n_vertices`` and ``n_faces``. "Normalised" means: exactly
+the PASCAL3D+ model frame (z up, front towards -y, origin = the point the pose refers to; nothing is
+re-centred or rescaled), 0-based triangle faces, float64 vertices. Later stages read it with
+:func:`read_cad_models` only.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from trimesh.exchange.off import export_off
+
+from shapepose.errors import DataError
+
+INDEX_FILE = "models.json"
+INDEX_KEYS = ("shape_id", "category", "cad_index", "file", "n_vertices", "n_faces")
+# Fixed decimals in the OFF text: 17 keep every float64 of a CAD model (|x| < 10) to < 1e-17.
+OFF_DIGITS = 17
+
+
+@dataclass
+class CadModel:
+    """One CAD model: its global ``shape_id`` (category order, then ``cad_index``), its category,
+    its 0-based index in the category's CAD list and the mesh in the PASCAL3D+ model frame."""
+
+    shape_id: int
+    category: str
+    cad_index: int
+    mesh: trimesh.Trimesh
+
+
+def store_file_name(model: CadModel) -> str:
+    """The store's file name of a model, e.g. ``012_car_03.off``."""
+    return f"{model.shape_id:03d}_{model.category}_{model.cad_index + 1:02d}.off"
+
+
+def make_mesh(vertices: np.ndarray, faces: np.ndarray, source: str) -> trimesh.Trimesh:
+    """A mesh from raw arrays (0-based faces), unprocessed so that vertices keep their order and
+    values; ``source`` names the file in the error for non-finite vertices or bad face indices."""
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(faces).reshape(-1, 3)
+    if vertices.size == 0 or faces.size == 0:
+        raise DataError(f"{source}: expected a mesh with vertices and faces, got "
+                        f"{len(vertices)} vertices and {len(faces)} faces")
+    if not np.isfinite(vertices).all():
+        raise DataError(f"{source}: field 'vertices' must be finite numbers")
+    if not np.all(np.mod(faces, 1) == 0) or faces.min() < 0 or faces.max() >= len(vertices):
+        raise DataError(f"{source}: field 'faces' must hold integer vertex indices in "
+                        f"0..{len(vertices) - 1} (0-based), got range {faces.min()}..{faces.max()}")
+    return trimesh.Trimesh(vertices=vertices, faces=faces.astype(np.int64), process=False)
+
+
+def load_off(path: Path) -> trimesh.Trimesh:
+    """Read an OFF mesh exactly as stored (no merging, no reordering)."""
+    try:
+        loaded = trimesh.load(path, file_type="off", process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for malformed text; name the file once
+        raise DataError(f"{path}: not a readable OFF mesh ({type(exc).__name__}: {exc})") from None
+    return make_mesh(loaded.vertices, loaded.faces, str(path))
+
+
+def write_cad_models(models: list[CadModel], out_dir: str | Path) -> None:
+    """Write the store into ``out_dir`` (created if needed; the caller makes it atomic)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    index = []
+    for model in sorted(models, key=lambda m: m.shape_id):
+        name = store_file_name(model)
+        (out_dir / name).write_text(export_off(model.mesh, digits=OFF_DIGITS))
+        index.append({"shape_id": int(model.shape_id), "category": model.category,
+                      "cad_index": int(model.cad_index), "file": name,
+                      "n_vertices": int(len(model.mesh.vertices)),
+                      "n_faces": int(len(model.mesh.faces))})
+    (out_dir / INDEX_FILE).write_text(json.dumps(index, indent=2) + "\n")
+
+
+def read_cad_models(directory: str | Path) -> list[CadModel]:
+    """Read the store written by :func:`write_cad_models`, in ``shape_id`` order, checking that
+    the index is complete (shape ids 0..n-1) and that each mesh matches its listed sizes."""
+    directory = Path(directory)
+    index_path = directory / INDEX_FILE
+    if not index_path.is_file():
+        raise DataError(f"{index_path}: missing (run the `prepare` stage first)")
+    try:
+        index = json.loads(index_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{index_path}: not valid JSON ({exc})") from None
+    if not isinstance(index, list):
+        raise DataError(f"{index_path}: expected a JSON list of models, got {type(index).__name__}")
+    models = []
+    for position, entry in enumerate(index):
+        missing = [k for k in INDEX_KEYS if not isinstance(entry, dict) or k not in entry]
+        if missing:
+            raise DataError(f"{index_path}: entry {position} lacks field(s) {missing}")
+        if entry["shape_id"] != position:
+            raise DataError(f"{index_path}: entry {position} field 'shape_id' must be {position} "
+                            f"(consecutive, sorted), got {entry['shape_id']!r}")
+        path = directory / entry["file"]
+        if not path.is_file():
+            raise DataError(f"{path}: missing (listed in {index_path})")
+        mesh = load_off(path)
+        if (len(mesh.vertices), len(mesh.faces)) != (entry["n_vertices"], entry["n_faces"]):
+            raise DataError(f"{path}: expected {entry['n_vertices']} vertices and "
+                            f"{entry['n_faces']} faces as listed in {index_path}, got "
+                            f"{len(mesh.vertices)} and {len(mesh.faces)}")
+        models.append(CadModel(shape_id=position, category=str(entry["category"]),
+                               cad_index=int(entry["cad_index"]), mesh=mesh))
+    return models

@@ -1,0 +1,75 @@
+"""The training losses of both networks (paper §3.1, §3.2).
+
+L = L_embed + L_cls + L_bin_r + L_delta_r + L_bin_t + L_delta_t. Every loss is computed in fp32 with
+autocast disabled, whatever precision the network ran in: its inputs are cast with ``.float()``.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import TypeVar
+
+import torch
+import torch.nn.functional as F
+
+from shapepose.geometry.rotations import geodesic_torch, sixd_to_matrix
+
+# Huber threshold of the translation residual loss. Residual targets lie in [0, 1] (fraction of a
+# cube), so with delta = 1 (PyTorch's default) the loss is 0.5 * error^2 for every prediction inside
+# the cube and grows linearly only for gross errors beyond a whole cube.
+HUBER_DELTA = 1.0
+
+F_ = TypeVar("F_", bound=Callable[..., object])
+
+
+def _fp32(fn: F_) -> F_:
+    """Run ``fn`` with autocast disabled on CPU and CUDA, so that its ops stay in fp32."""
+    @functools.wraps(fn)
+    def wrapper(*args: object, **kwargs: object) -> object:
+        with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
+            return fn(*args, **kwargs)
+    return wrapper  # type: ignore[return-value]
+
+
+@_fp32
+def rotation_bin_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of the bin logits ``(B, N)`` against soft labels ``(B, N)`` (paper
+    Eq. 2), mean over B and N."""
+    return F.binary_cross_entropy_with_logits(logits.float(), labels.float())
+
+
+@_fp32
+def rotation_delta_loss(sixd: torch.Tensor, deltas: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Mean geodesic distance (radians) between the predicted 6D deltas ``(B, N, 6)`` and the delta
+    targets ``(B, N, 3, 3)`` over the entries with label > 0 (paper Eq. 6). Only those entries'
+    6D are orthonormalised, which keeps memory flat at large N."""
+    active = labels > 0
+    if not bool(active.any()):
+        return sixd.float().sum() * 0.0
+    predicted = sixd_to_matrix(sixd[active].float())
+    return geodesic_torch(predicted, deltas[active].float()).mean()
+
+
+@_fp32
+def translation_losses(logits: torch.Tensor, residual_pred: torch.Tensor, index: torch.Tensor,
+                       residual_gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Translation bin and delta losses: cross-entropy of the cube logits ``(B, K)`` against the
+    cube index ``(B,)``, and the Huber loss (``HUBER_DELTA``) of the ground-truth cube's predicted
+    residual (taken from ``(B, K, 3)``) against ``residual_gt`` ``(B, 3)``, mean over B and 3."""
+    bin_loss = F.cross_entropy(logits.float(), index)
+    rows = torch.arange(len(index), device=index.device)
+    delta_loss = F.huber_loss(residual_pred[rows, index].float(), residual_gt.float(), delta=HUBER_DELTA)
+    return bin_loss, delta_loss
+
+
+@_fp32
+def embedding_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """L1 distance of the predicted embedding to the cached target embedding, mean over all entries."""
+    return F.l1_loss(pred.float(), target.float())
+
+
+@_fp32
+def shape_loss(logits: torch.Tensor, shape_id: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the shape classifier's logits ``(B, S)`` against the CAD model id ``(B,)``."""
+    return F.cross_entropy(logits.float(), shape_id)

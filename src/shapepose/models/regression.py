@@ -1,0 +1,98 @@
+"""Stage II regression network: a torchvision ResNet mapping an object crop to the embedding space.
+
+The backbone's pooled feature is mapped linearly to a predicted embedding (``dim``, the size of the
+Stage I embedding). As in Stage I, the shape classifier and the rotation bin-and-delta head read the
+predicted embedding: for ``disentangled`` the shape head reads the first half and the pose head the
+second; otherwise (``entangled``, ``none``) both read all of it. The variants therefore share one
+architecture and differ only in their embedding target (L1 loss) or its absence (``none``).
+Translation is not part of the embedding (paper §3.1): its bin-and-delta head reads the feature.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+from torchvision.models import resnet
+from torchvision.models.resnet import BasicBlock
+
+FEATURE_DIMS = {"resnet10": 512, "resnet18": 512, "resnet34": 512, "resnet50": 2048}
+
+
+@dataclass
+class RegressorSpec:
+    """Everything needed to rebuild a regression network (stored in its checkpoint)."""
+
+    backbone: str
+    embedding: str          # none | entangled | disentangled
+    n_shapes: int
+    n_bins: int
+    n_translation_bins: int
+    dim: int = 1024
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_backbone(name: str, pretrained_weights: str | Path | None = None) -> nn.Module:
+    """A torchvision ResNet without its classifier; ``resnet10`` is BasicBlock [1, 1, 1, 1].
+
+    ``pretrained_weights`` is a local torchvision ``state_dict`` file (e.g. ImageNet weights); its
+    ``fc`` entries are ignored.
+    """
+    if name == "resnet10":
+        net = resnet.ResNet(BasicBlock, [1, 1, 1, 1])
+    elif name in ("resnet18", "resnet34", "resnet50"):
+        net = getattr(resnet, name)(weights=None)
+    else:
+        raise ValueError(f"unknown backbone {name!r}: expected one of {sorted(FEATURE_DIMS)}")
+    if pretrained_weights is not None:
+        state = torch.load(pretrained_weights, map_location="cpu", weights_only=True)
+        state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        missing, unexpected = net.load_state_dict(state, strict=False)
+        if unexpected or [k for k in missing if not k.startswith("fc.")]:
+            raise ValueError(f"{pretrained_weights}: not a {name} state_dict "
+                             f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
+    net.fc = nn.Identity()
+    return net
+
+
+class RegressionNet(nn.Module):
+    """ResNet -> predicted embedding -> shape / rotation heads; feature -> translation head."""
+
+    def __init__(self, spec: RegressorSpec, pretrained_weights: str | Path | None = None) -> None:
+        super().__init__()
+        self.spec = spec
+        feat = FEATURE_DIMS[spec.backbone]
+        self.backbone = build_backbone(spec.backbone, pretrained_weights)
+        self.to_embedding = nn.Linear(feat, spec.dim)
+        half = spec.dim // 2 if spec.embedding == "disentangled" else spec.dim
+        self.shape_head = nn.Linear(half, spec.n_shapes)
+        self.bin_head = nn.Linear(half, spec.n_bins)
+        self.delta_head = nn.Linear(half, spec.n_bins * 6)
+        self.t_bin_head = nn.Linear(feat, spec.n_translation_bins)
+        self.t_delta_head = nn.Linear(feat, spec.n_translation_bins * 3)
+
+    def shape_vector(self, emb: torch.Tensor) -> torch.Tensor:
+        """The part of the embedding that encodes shape (all of it unless disentangled)."""
+        return emb[:, : self.spec.dim // 2] if self.spec.embedding == "disentangled" else emb
+
+    def pose_vector(self, emb: torch.Tensor) -> torch.Tensor:
+        """The part of the embedding that encodes pose (all of it unless disentangled)."""
+        return emb[:, self.spec.dim // 2:] if self.spec.embedding == "disentangled" else emb
+
+    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        feature = self.backbone(images)
+        emb = self.to_embedding(feature)
+        pose = self.pose_vector(emb)
+        b = images.shape[0]
+        return {
+            "embedding": emb,
+            "shape_logits": self.shape_head(self.shape_vector(emb)),
+            "bin_logits": self.bin_head(pose),
+            "sixd": self.delta_head(pose).view(b, self.spec.n_bins, 6),
+            "t_logits": self.t_bin_head(feature),
+            "t_residual": self.t_delta_head(feature).view(b, self.spec.n_translation_bins, 3),
+        }

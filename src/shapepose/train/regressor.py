@@ -1,0 +1,244 @@
+"""Stage II training: the regression network of one ablation variant (paper §3.2).
+
+Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (CE over CAD models)
++ L_bin_r (BCE, soft labels) + L_delta_r (geodesic over activated bins) + L_bin_t (CE over cubes)
++ L_delta_t (Huber on the residual). Box jitter and blur as in the paper; Adam. Validation on a held-
+out part of the training split after every epoch, logged with DVCLive; resumable checkpoints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from dvclive import Live
+from tqdm import tqdm
+
+from shapepose import losses
+from shapepose.atomic import atomic_path
+from shapepose.config import Config, to_dict
+from shapepose.data.augment import (cut_crops, jitter_boxes, normalize, object_boxes, random_blur,
+                                    translation_targets)
+from shapepose.data.prepared import Prepared, load_prepared
+from shapepose.errors import DataError
+from shapepose.evaluation.inference import Decoder, decode
+from shapepose.geometry.bins import RotationCodec, TranslationCodec
+from shapepose.geometry.rotations import geodesic_deg
+from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.train.checkpoint import resume_path, save_checkpoint, try_resume
+from shapepose.train.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
+
+LOSS_NAMES = ("embed", "cls", "bin_r", "delta_r", "bin_t", "delta_t")
+
+
+@dataclass
+class Targets:
+    """Stage I products for a variant with an embedding."""
+
+    vectors: np.ndarray          # (N_inst, dim) aligned with the instance table
+    shape_db: np.ndarray         # (n_shapes, dim)
+    retrieval_slice: tuple[int, int]
+
+
+def load_targets(targets_dir: Path, n_instances: int, n_shapes: int) -> Targets:
+    """Read ``data/targets/<kind>/`` and check it matches the instance table and CAD database."""
+    meta_path = targets_dir / "meta.json"
+    if not meta_path.is_file():
+        raise DataError(f"{meta_path}: missing: the variant's embedding targets were not produced "
+                        "(is its kind listed in embedding.kinds?)")
+    meta = json.loads(meta_path.read_text())
+    vectors = np.load(targets_dir / "targets.npy")
+    shape_db = np.load(targets_dir / "shape_db.npy")
+    if vectors.shape[0] != n_instances:
+        raise DataError(f"{targets_dir / 'targets.npy'}: {vectors.shape[0]} rows, expected "
+                        f"{n_instances} (one per instance); rerun embed_targets")
+    if shape_db.shape[0] != n_shapes:
+        raise DataError(f"{targets_dir / 'shape_db.npy'}: {shape_db.shape[0]} shapes, expected {n_shapes}")
+    return Targets(vectors.astype(np.float32), shape_db.astype(np.float32), tuple(meta["retrieval_slice"]))
+
+
+def split_train_val(table: pd.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of the training split, divided by image (no image on both sides)."""
+    train_rows = np.flatnonzero((table["split"] == "train").to_numpy())
+    images = np.array(sorted(table["image_path"].iloc[train_rows].unique()))
+    rng = np.random.default_rng([seed, 7])
+    val_images = set(images[rng.permutation(len(images))[: max(1, int(round(fraction * len(images))))]])
+    is_val = table["image_path"].iloc[train_rows].isin(val_images).to_numpy()
+    return train_rows[~is_val], train_rows[is_val]
+
+
+class BatchMaker:
+    """Network inputs and targets for rows of the instance table, with or without augmentation."""
+
+    def __init__(self, data: Prepared, rotation: RotationCodec, translation: TranslationCodec,
+                 targets: Targets | None, image_size: int, jitter: float, blur_p: float,
+                 device: torch.device) -> None:
+        self.data, self.rotation, self.translation = data, rotation, translation
+        self.targets, self.size, self.jitter, self.blur_p = targets, image_size, jitter, blur_p
+        self.device = device
+        self.boxes = object_boxes(data.table)
+
+    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None) -> dict[str, torch.Tensor]:
+        df = self.data.table.iloc[rows]
+        boxes = self.boxes[rows]
+        if rng is not None:
+            boxes = jitter_boxes(df, boxes, self.jitter, rng)
+        images = cut_crops(self.data.crops[rows], self.data.cache_boxes[rows], boxes, self.size)
+        if rng is not None:
+            images = random_blur(images, self.blur_p, rng)
+        R = torch.from_numpy(self.data.rotations(rows)).float().to(self.device)
+        labels, deltas = self.rotation.encode(R)
+        t = torch.from_numpy(translation_targets(df, boxes)).to(self.device)
+        t_index, t_residual = self.translation.encode(t)
+        batch = {
+            "images": normalize(images).to(self.device).contiguous(memory_format=torch.channels_last),
+            "R": R, "labels": labels, "deltas": deltas, "t_index": t_index, "t_residual": t_residual,
+            "t": t, "shape_id": torch.from_numpy(df["shape_id"].to_numpy(np.int64)).to(self.device),
+        }
+        if self.targets is not None:
+            batch["target"] = torch.from_numpy(self.targets.vectors[rows]).to(self.device)
+        return batch
+
+
+def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
+                   use_embedding: bool) -> dict[str, torch.Tensor]:
+    """The six loss terms (``embed`` is zero for variants without an embedding)."""
+    t_ce, t_huber = losses.translation_losses(out["t_logits"], out["t_residual"], batch["t_index"],
+                                              batch["t_residual"])
+    terms = {
+        "embed": (losses.embedding_loss(out["embedding"], batch["target"]) if use_embedding
+                  else torch.zeros((), device=out["embedding"].device)),
+        "cls": losses.shape_loss(out["shape_logits"], batch["shape_id"]),
+        "bin_r": losses.rotation_bin_loss(out["bin_logits"], batch["labels"]),
+        "delta_r": losses.rotation_delta_loss(out["sixd"], batch["deltas"], batch["labels"]),
+        "bin_t": t_ce,
+        "delta_t": t_huber,
+    }
+    return terms
+
+
+@torch.no_grad()
+def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.ndarray,
+             batch_size: int, dtype: torch.dtype | None) -> dict[str, float]:
+    """MedErr, Acc_pi/6 and Top-1 retrieval on held-out training rows (no augmentation)."""
+    model.eval()
+    errs, correct = [], []
+    for start in range(0, len(rows), batch_size):
+        batch = make(rows[start:start + batch_size], None)
+        with autocast(make.device, dtype):
+            out = model(batch["images"])
+        pred = decode(out, decoder)
+        errs.append(geodesic_deg(pred["rotation"].cpu().numpy(), batch["R"].cpu().numpy()))
+        correct.append((pred["shape"] == batch["shape_id"]).cpu().numpy())
+    model.train()
+    err, ok = np.concatenate(errs), np.concatenate(correct)
+    return {"med_err_deg": float(np.median(err)), "acc_pi6": float(np.mean(err < 30.0)),
+            "top1": float(ok.mean())}
+
+
+def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
+    """A digest of everything a resumed run must share with the interrupted one."""
+    payload = json.dumps({"cfg": to_dict(cfg), "variant": variant, "n": len(data.table),
+                          "cad": data.cad_fingerprint}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Path,
+                    targets_root: Path, out_dir: Path, live_dir: Path) -> dict[str, float]:
+    """Train ``variant`` and write ``out_dir`` (model.pt, bins.npy, shape_db.npy, meta.json)."""
+    ablation = cfg.ablations[variant]
+    rc = cfg.regressor
+    rng = seed_everything(cfg.seed)
+    set_threads(cfg.device.workers)
+    device = select_device()
+    dtype = resolve_dtype(cfg.device.precision, device)
+    data = load_prepared(prepared_dir)
+    bins_path = bins_dir / f"so3_{ablation.bins}.npy"
+    if not bins_path.is_file():
+        raise DataError(f"{bins_path}: missing: bins={ablation.bins} of variant {variant} were not "
+                        "generated (add it to bins.sizes)")
+    bins = np.load(bins_path)
+    rotation = RotationCodec(bins, cfg.bins.alpha, cfg.bins.beta_deg).to(device)
+    targets = None
+    if ablation.embedding != "none":
+        targets = load_targets(targets_root / ablation.embedding, len(data.table), data.n_shapes)
+    dim = targets.vectors.shape[1] if targets is not None else cfg.embedding.dim
+    train_rows, val_rows = split_train_val(data.table, rc.val_fraction, cfg.seed)
+    if len(train_rows) == 0:
+        raise DataError(f"{prepared_dir / 'instances.parquet'}: no training instances")
+    boxes = object_boxes(data.table)
+    translation = TranslationCodec.fit(translation_targets(data.table.iloc[train_rows],
+                                                           boxes[train_rows]),
+                                       rc.translation_bins).to(device)
+    spec = RegressorSpec(backbone=rc.backbone, embedding=ablation.embedding, n_shapes=data.n_shapes,
+                         n_bins=rotation.n, n_translation_bins=translation.n, dim=dim)
+    model = RegressionNet(spec, rc.pretrained_weights).to(device).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=rc.lr)
+    ckpt = resume_path("train_regressor", variant)
+    fp = fingerprint(cfg, variant, data)
+    start_epoch = try_resume(ckpt, model, optimizer, fp)
+    make = BatchMaker(data, rotation, translation, targets, rc.image_size, rc.jitter, rc.blur_p, device)
+    decoder = Decoder(rotation, translation,
+                      torch.from_numpy(targets.shape_db).to(device) if targets is not None else None,
+                      targets.retrieval_slice if targets is not None else (0, dim))
+    steps_per_epoch = int(np.ceil(len(train_rows) / rc.batch_size))
+    model.train()
+    val: dict[str, float] = {}
+    with Live(str(live_dir), dvcyaml=False, save_dvc_exp=False, resume=start_epoch > 0) as live:
+        for epoch in range(start_epoch, rc.epochs):
+            epoch_rng = np.random.default_rng([cfg.seed, epoch])
+            order = train_rows[epoch_rng.permutation(len(train_rows))]
+            sums = dict.fromkeys(LOSS_NAMES, 0.0)
+            tic = time.perf_counter()
+            for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
+                             leave=False, mininterval=5):
+                batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
+                with autocast(device, dtype):
+                    out = model(batch["images"])
+                terms = compute_losses(out, batch, targets is not None)
+                loss = sum(terms.values())
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                for k, v in terms.items():
+                    sums[k] += float(v.detach())
+            images_per_s = len(train_rows) / (time.perf_counter() - tic)
+            for k in LOSS_NAMES:
+                live.log_metric(f"train/{k}", sums[k] / steps_per_epoch)
+            live.log_metric("train/loss", sum(sums.values()) / steps_per_epoch)
+            live.log_metric("train/images_per_s", images_per_s)
+            if len(val_rows):
+                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
+                for k, v in val.items():
+                    live.log_metric(f"val/{k}", v)
+            live.next_step()
+            save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp})
+    write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
+    ckpt.unlink(missing_ok=True)
+    return val
+
+
+def write_model(out_dir: Path, model: RegressionNet, spec: RegressorSpec, cfg: Config, variant: str,
+                bins: np.ndarray, translation: TranslationCodec, targets: Targets | None,
+                data: Prepared, image_size: int) -> None:
+    """Write a self-contained model directory (what ``evaluate`` and ``predict`` load)."""
+    meta = {
+        "variant": variant, "spec": spec.to_dict(), "image_size": image_size,
+        "alpha": cfg.bins.alpha, "beta_deg": cfg.bins.beta_deg,
+        "translation": translation.to_dict(),
+        "retrieval_slice": list(targets.retrieval_slice) if targets is not None else [0, spec.dim],
+        "cad_fingerprint": data.cad_fingerprint, "data": cfg.data.name, "profile": cfg.profile,
+        "crop_size": cfg.prepare.crop_size, "crop_margin": cfg.prepare.crop_margin,
+    }
+    with atomic_path(out_dir, directory=True) as tmp:
+        save_checkpoint(tmp / "model.pt", model, None, cfg.regressor.epochs)
+        np.save(tmp / "bins.npy", bins)
+        if targets is not None:
+            np.save(tmp / "shape_db.npy", targets.shape_db)
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")

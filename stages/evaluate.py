@@ -1,0 +1,50 @@
+"""DVC stage `evaluate@<variant>`: predictions for every test instance and the protocol's metrics."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from shapepose.atomic import atomic_path, write_json
+from shapepose.config import ConfigError, load_params
+from shapepose.data.prepared import load_prepared
+from shapepose.errors import stage_main
+from shapepose.evaluation.inference import load_regressor
+from shapepose.evaluation.metrics import error_cdf
+from shapepose.evaluation.protocol import evaluate_variant
+from shapepose.train.runtime import resolve_dtype, select_device, set_threads
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("variant", help="a key of `ablations` in params.yaml")
+    args = parser.parse_args()
+    cfg = load_params()
+    if args.variant not in cfg.ablations:
+        raise ConfigError(f"params.yaml: 'ablations' has no variant {args.variant!r} "
+                          f"(known: {sorted(cfg.ablations)})")
+    set_threads(cfg.device.workers)
+    device = select_device()
+    trained = load_regressor(Path("models/regressor") / args.variant, device)
+    data = load_prepared("data/prepared")
+    pred, metrics = evaluate_variant(trained, data, list(cfg.data.categories),
+                                     cfg.regressor.batch_size,
+                                     resolve_dtype(cfg.device.precision, device), device)
+    ablation = cfg.ablations[args.variant]
+    summary = {"variant": args.variant, "embedding": ablation.embedding, "bins": ablation.bins,
+               "dataset": cfg.data.name, **metrics}
+    summary["retrieval"] = {"method": "classifier" if ablation.embedding == "none" else "embedding",
+                            **summary["retrieval"]}
+    with atomic_path(Path("data/eval") / args.variant, directory=True) as tmp:
+        pred.to_parquet(tmp / "predictions.parquet", index=False)
+    cdf_path = Path("metrics/eval/cdf") / f"{args.variant}.csv"
+    with atomic_path(cdf_path) as tmp:
+        error_cdf(pred.loc[pred["in_default"], "rot_err_deg"].to_numpy()).to_csv(tmp, index=False)
+    write_json(Path("metrics/eval") / f"{args.variant}.json", summary)
+    m = metrics["pose"]["mean"]
+    print(f"{args.variant}: MedErr {m['med_err_deg']}, Acc_pi/6 {m['acc_pi6']}, "
+          f"Top-1 {metrics['retrieval']['mean']['top1']}")
+
+
+if __name__ == "__main__":
+    stage_main(main)

@@ -1,0 +1,29 @@
+"""DVC stage `train_regressor@<variant>`: Stage II regression network of one ablation variant."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from shapepose.config import ConfigError, load_params
+from shapepose.errors import stage_main
+from shapepose.train.regressor import train_regressor
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("variant", help="a key of `ablations` in params.yaml")
+    args = parser.parse_args()
+    cfg = load_params()
+    if args.variant not in cfg.ablations:
+        raise ConfigError(f"params.yaml: 'ablations' has no variant {args.variant!r} "
+                          f"(known: {sorted(cfg.ablations)})")
+    val = train_regressor(cfg, args.variant, prepared_dir=Path("data/prepared"),
+                          bins_dir=Path("data/bins"), targets_root=Path("data/targets"),
+                          out_dir=Path("models/regressor") / args.variant,
+                          live_dir=Path("metrics/train/regressor") / args.variant)
+    print(f"{args.variant}: validation {val}")
+
+
+if __name__ == "__main__":
+    stage_main(main)

@@ -1,0 +1,78 @@
+"""The committed params.yaml is the composition of conf/, and the schema rejects bad values."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from shapepose.compose import compose_params
+from shapepose.config import ConfigError, from_container, load_params, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_params_yaml_is_the_composition_of_conf() -> None:
+    committed = yaml.safe_load((ROOT / "params.yaml").read_text())
+    assert committed == compose_params(conf_dir=ROOT / "conf")
+
+
+@pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])
+def test_every_profile_composes_and_validates(profile: str) -> None:
+    cfg = from_container(compose_params([f"profile={profile}"], conf_dir=ROOT / "conf"))
+    validate(cfg)
+    assert cfg.profile == profile
+
+
+def test_pascal3d_requires_a_root() -> None:
+    raw = compose_params(["data=pascal3d"], conf_dir=ROOT / "conf")
+    with pytest.raises(ConfigError, match="data.root"):
+        validate(from_container(raw))
+
+
+def _bad(tmp_path: Path, mutate) -> str:
+    raw = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
+    mutate(raw)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError) as info:
+        load_params(path, check_root=True)
+    return str(info.value)
+
+
+def test_unknown_key_is_named(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["regressor"].update(learning_rate=1))
+    assert "regressor.learning_rate" in msg
+
+
+def test_wrong_type_is_named(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["regressor"].update(epochs="many"))
+    assert "regressor.epochs" in msg
+
+
+def test_nonpositive_bins_are_rejected(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["ablations"]["full-b32"].update(bins=0))
+    assert "ablations.full-b32.bins" in msg
+
+
+def test_bins_not_generated_are_rejected(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["ablations"]["full-b32"].update(bins=64))
+    assert "bins.sizes" in msg
+
+
+def test_unknown_variant_kind_is_rejected(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["ablations"].update({"x-b32": {"embedding": "joint", "bins": 32}}))
+    assert "ablations.x-b32.embedding" in msg
+
+
+def test_embedding_not_trained_is_rejected(tmp_path: Path) -> None:
+    def mutate(r):
+        r["embedding"]["kinds"] = ["disentangled"]
+    msg = _bad(tmp_path, mutate)
+    assert "ablations.entangled-b32.embedding" in msg
+
+
+def test_missing_data_root_is_rejected(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["data"].update(root=str(tmp_path / "nowhere")))
+    assert "data.root" in msg

@@ -1,0 +1,110 @@
+"""Stage II pieces: crop resampling, translation targets, the network's heads and its decoding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from shapepose.data.augment import cut_crops, jitter_boxes, object_boxes, translation_targets
+from shapepose.evaluation.inference import Decoder, decode
+from shapepose.geometry.bins import RotationCodec, TranslationCodec
+from shapepose.geometry.camera import translation_to_camera
+from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
+from shapepose.geometry.so3_grid import rotation_bins
+from shapepose.models.regression import RegressionNet, RegressorSpec
+
+
+def _table() -> pd.DataFrame:
+    return pd.DataFrame({"x1": [10.0, 40.0], "y1": [20.0, 5.0], "x2": [50.0, 100.0], "y2": [40.0, 95.0],
+                         "px": [31.0, 70.0], "py": [29.0, 52.0], "distance": [5.0, 8.0],
+                         "focal": [1.0, 1.0], "viewport": [3000.0, 3000.0]})
+
+
+def _ramp(size: int) -> torch.Tensor:
+    """A linear ramp image (bilinear resampling reproduces linear functions exactly)."""
+    u = np.arange(size, dtype=np.float64)
+    img = np.stack(np.broadcast_arrays(u[None, :] * 4, u[:, None] * 3, np.full((size, size), 100.0)), -1)
+    return torch.from_numpy(img.astype(np.uint8))[None]
+
+
+def test_cutting_the_cached_box_itself_gives_the_cached_crop_back() -> None:
+    cache = _ramp(32)
+    cache_boxes = np.array([[50.0, 60.0, 80.0]])
+    out = cut_crops(cache, cache_boxes, cache_boxes, 32)
+    expected = cache.permute(0, 3, 1, 2).float() / 255
+    assert torch.allclose(out[..., 1:-1, 1:-1], expected[..., 1:-1, 1:-1], atol=1e-5)
+
+
+def test_cutting_the_centre_half_is_a_2x_zoom() -> None:
+    cache = _ramp(32)
+    cache_boxes = np.array([[15.5, 15.5, 32.0]])      # cache pixel i <-> image pixel i
+    out = cut_crops(cache, cache_boxes, np.array([[15.5, 15.5, 16.0]]), 32)
+    # the box covers image x in [7.5, 23.5); output pixel j covers [7.5 + j/2, 8 + j/2)
+    centres = 7.75 + np.arange(32) / 2
+    expected_red = centres * 4 / 255
+    assert np.allclose(out[0, 0, 5, 1:-1].numpy(), expected_red[1:-1], atol=1e-4)
+
+
+def test_translation_targets_invert_to_the_camera() -> None:
+    df = _table()
+    boxes = jitter_boxes(df, object_boxes(df), 0.05, np.random.default_rng(1))
+    t = translation_targets(df, boxes)
+    side = boxes[:, 2]
+    px, py, d = translation_to_camera(t, boxes[:, 0] - side / 2, boxes[:, 1] - side / 2, side, side,
+                                      np.full(2, 3000.0))
+    assert np.allclose(px, df["px"], atol=1e-3) and np.allclose(py, df["py"], atol=1e-3)
+    assert np.allclose(d, df["distance"], rtol=1e-5)
+
+
+def test_jitter_stays_within_five_percent() -> None:
+    df = _table()
+    base = object_boxes(df)
+    jit = jitter_boxes(df, base, 0.05, np.random.default_rng(2))
+    w = (df["x2"] - df["x1"]).to_numpy()
+    assert np.all(np.abs(jit[:, 0] - base[:, 0]) <= 0.05 * w + 1e-9)
+    assert np.all(np.abs(jit[:, 2] / base[:, 2] - 1) <= 0.05 + 1e-9)
+
+
+@pytest.mark.parametrize("embedding", ["none", "entangled", "disentangled"])
+def test_output_shapes(embedding: str) -> None:
+    spec = RegressorSpec("resnet10", embedding, n_shapes=7, n_bins=8, n_translation_bins=27, dim=64)
+    out = RegressionNet(spec)(torch.randn(3, 3, 32, 32))
+    assert out["embedding"].shape == (3, 64)
+    assert out["shape_logits"].shape == (3, 7)
+    assert out["bin_logits"].shape == (3, 8) and out["sixd"].shape == (3, 8, 6)
+    assert out["t_logits"].shape == (3, 27) and out["t_residual"].shape == (3, 27, 3)
+
+
+def test_disentangled_heads_read_only_their_half() -> None:
+    spec = RegressorSpec("resnet10", "disentangled", n_shapes=5, n_bins=8, n_translation_bins=8, dim=16)
+    net = RegressionNet(spec)
+    emb = torch.randn(2, 16, requires_grad=True)
+    net.shape_head(net.shape_vector(emb)).sum().backward()
+    assert torch.all(emb.grad[:, 8:] == 0) and torch.any(emb.grad[:, :8] != 0)
+    emb.grad = None
+    net.bin_head(net.pose_vector(emb)).sum().backward()
+    assert torch.all(emb.grad[:, :8] == 0)
+
+
+def test_decoding_perfect_outputs_recovers_pose_and_shape() -> None:
+    R = torch.from_numpy(random_rotations(4, np.random.default_rng(3))).float()
+    codec = RotationCodec(rotation_bins(32))
+    labels, deltas = codec.encode(R)
+    tcodec = TranslationCodec([0.0, 0.0, 0.5], [1.0, 1.0, 3.0], 3)
+    t = torch.tensor([[0.5, 0.4, 1.2], [0.1, 0.9, 2.9], [0.7, 0.2, 0.6], [0.33, 0.66, 2.0]])
+    idx, res = tcodec.encode(t)
+    db = torch.randn(6, 16)
+    shapes = torch.tensor([0, 5, 2, 3])
+    emb = torch.cat([db[shapes, :8], torch.randn(4, 8)], dim=1)
+    out = {
+        "bin_logits": (labels * 20 - 10), "sixd": matrix_to_sixd(deltas),
+        "t_logits": torch.nn.functional.one_hot(idx, tcodec.n).float() * 10,
+        "t_residual": res[:, None, :].expand(-1, tcodec.n, -1),
+        "shape_logits": torch.randn(4, 6), "embedding": emb,
+    }
+    pred = decode(out, Decoder(codec, tcodec, db, (0, 8)))
+    assert torch.allclose(pred["rotation"], R, atol=1e-4)
+    assert torch.allclose(pred["translation"], t, atol=1e-5)
+    assert torch.equal(pred["shape"], shapes)

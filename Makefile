@@ -29,3 +29,7 @@ params: setup
 
 clean-venv:
 	rm -rf $(VENV)
+
+# Copy the committed tables into README.md (between the results markers) after `dvc repro`.
+readme: setup
+	$(PY) -m shapepose.reporting.readme README.md reports/tables

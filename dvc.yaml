@@ -7,6 +7,7 @@ stages:
       - stages/synthesize.py
       - src/shapepose/synth
       - src/shapepose/geometry
+      - src/shapepose/categories.py
     params:
       - seed
       - data.name
@@ -186,6 +187,9 @@ stages:
       - stages/report.py
       - src/shapepose/reporting
       - src/shapepose/synth/render.py
+      - src/shapepose/data/meshes.py
+      - src/shapepose/categories.py
+      - ${data.root}
       - metrics/eval
       - metrics/embedding
       - metrics/bins
@@ -197,6 +201,7 @@ stages:
       - ablations
       - report
       - data.name
+      - data.root
     outs:
       - reports/tables:
           cache: false

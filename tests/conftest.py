@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-
-from fixtures_pascal3d import Fixture, build_fixture  # noqa: E402
+from fixtures_pascal3d import Fixture, build_fixture
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,6 @@ import pandas as pd
 import pytest
 import trimesh
 
-from shapepose.categories import CATEGORIES
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
@@ -43,11 +42,11 @@ def predictions_frame() -> pd.DataFrame:
 def test_selections_are_deterministic_and_follow_their_rules():
     pred = predictions_frame()
     picked = pick_qualitative(pred)
-    assert list(picked) == list(CATEGORIES)
+    assert list(picked) == ["aeroplane", "boat", "car"]            # the test set's, in order
     assert picked["car"]["instance_id"] == 100          # correct retrieval beats a lower error
     assert picked["boat"]["instance_id"] == 103
     assert picked["aeroplane"]["instance_id"] == 105     # only a wrong one: still shown
-    assert picked["bus"] is None
+    assert pick_qualitative(pred.assign(in_default=pred["category"] != "boat"))["boat"] is None
     assert list(pick_pose_failures(pred, 3)["instance_id"]) == [102, 103, 104]  # truncated included
     # Round robin over categories, best-posed wrong retrieval first: aeroplane, boat, car, car.
     assert list(pick_retrieval_failures(pred, 4)["instance_id"]) == [105, 104, 101, 102]
@@ -79,14 +78,14 @@ def test_pca_recovers_the_main_axes_with_fixed_signs():
 
 
 def write_dvclive(run: Path, names: dict[str, list[float]]) -> None:
-    """A DVCLive directory as DVCLive writes it (timestamp, step, value columns)."""
+    """A DVCLive directory as DVCLive 3 writes it (tsv columns: step, <leaf name>)."""
     (run / "metrics.json").parent.mkdir(parents=True, exist_ok=True)
     (run / "metrics.json").write_text(json.dumps({k: v[-1] for k, v in names.items()}))
     for name, values in names.items():
         path = run / "plots" / "metrics" / f"{name}.tsv"
         path.parent.mkdir(parents=True, exist_ok=True)
         leaf = Path(name).name
-        lines = ["timestamp\tstep\t" + leaf] + [f"{1700000000 + i}\t{i}\t{v}" for i, v in enumerate(values)]
+        lines = [f"step\t{leaf}"] + [f"{i}\t{v}" for i, v in enumerate(values)]
         path.write_text("\n".join(lines) + "\n")
 
 

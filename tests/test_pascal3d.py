@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import scipy.io
 from fixtures_pascal3d import (PASCAL_SIZE, VOC_MAIN, Fixture, make_object, viewpoint,
                                write_record)
 from scipy.spatial.transform import Rotation
@@ -161,7 +162,6 @@ def test_record_without_objects(fresh_pascal: Fixture) -> None:
     table, report = load_instances_with_report(fresh_pascal.root, fresh_pascal.categories)
     assert report.images_without_objects == 1
     assert "car_pascal/2008_000006/0" not in set(table["instance_id"])
-    import scipy.io
     scipy.io.savemat(path, {"record": {"filename": "2008_000006.jpg"}})
     with pytest.raises(DataError, match=r"2008_000006\.mat: field 'record\.objects' missing"):
         _load(fresh_pascal)

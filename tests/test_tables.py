@@ -6,6 +6,8 @@ import csv
 import io
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -226,3 +228,11 @@ def test_readme_without_proper_markers_fails_clearly(tmp_path, text):
     with pytest.raises(DataError, match="README.md: expected one '<!-- results:begin -->'"):
         update_readme(readme, tmp_path / "reports/tables")
     assert readme.read_text() == text
+
+
+def test_readme_command_exits_with_one_line_on_missing_markers(tmp_path):
+    (tmp_path / "README.md").write_text("# no markers\n")
+    done = subprocess.run([sys.executable, "-m", "shapepose.reporting.readme", "README.md",
+                           "reports/tables"], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.startswith("error: README.md: expected one") and done.stderr.count("\n") == 1

@@ -70,7 +70,7 @@ def crop_square(image: np.ndarray, box: np.ndarray, size: int) -> np.ndarray:
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     if k > 1:
         out = cv2.resize(out, (size, size), interpolation=cv2.INTER_AREA)
-    return out.reshape(size, size, -1)
+    return out[..., None] if out.ndim == 2 else out  # OpenCV drops a single channel axis
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -85,6 +85,10 @@ def read_rgb(path: Path) -> np.ndarray:
 def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int,
                      margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Crops ``(N, size, size, 3)`` uint8 RGB in table row order and their boxes ``(N, 3)``.
+
+    Row ``i``'s box is ``(cx, cy, side)`` from :func:`square_boxes`; its cache pixel ``(u, v)``
+    (0-based, at its centre) shows the image point ``(cx - side/2 + (u + 0.5) * side/size,
+    cy - side/2 + (v + 0.5) * side/size)`` in 0-based pixel-centre coordinates; 0 outside the image.
 
     ``df`` needs ``image_path`` (relative to ``root``), ``img_w``, ``img_h`` and the box columns.
     Each image is decoded once, however many objects it holds; an image whose decoded size differs

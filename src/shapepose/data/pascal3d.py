@@ -225,8 +225,12 @@ def _image_size(record: Any, image: Path, annotation: Path) -> tuple[int, int]:
     """(width, height) from ``record.imgsize`` ([width, height, depth]) or the image header."""
     size = _field(record, "imgsize")
     if size is None:
-        with Image.open(image) as im:
-            return im.size
+        try:
+            with Image.open(image) as im:
+                return im.size
+        except (OSError, ValueError) as exc:
+            raise DataError(f"{image}: cannot read the image size ({exc}); {annotation} has no "
+                            "field 'record.imgsize' either") from None
     wh = _numbers(size, f"{annotation}: field 'record.imgsize'")
     if wh.size < 2 or np.any(wh[:2] < 1):
         raise DataError(f"{annotation}: field 'record.imgsize' must be [width height depth], "

@@ -29,7 +29,7 @@ class Prepared:
     def rotations(self, rows: np.ndarray | None = None) -> np.ndarray:
         """Ground-truth rotations (CAD -> camera) of the given rows, ``Nx3x3``."""
         df = self.table if rows is None else self.table.iloc[rows]
-        return df[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)
+        return np.array(df[ROTATION_COLUMNS].to_numpy(np.float64), copy=True).reshape(-1, 3, 3)
 
 
 def cad_index(prepared_dir: str | Path) -> tuple[int, str]:

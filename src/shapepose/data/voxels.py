@@ -16,8 +16,8 @@ Online rotation (:class:`VolumeRotator`) scatters a fixed point set per model: s
 most half a voxel apart plus the inside points of the body-centred cubic lattice of voxel centres and
 corners (its covering radius, 0.56 voxel, leaves practically no voxel inside the model without a
 point, whatever the rotation). Rotating the points and marking the voxels they fall in reproduces the
-voxelization of the rotated mesh (IoU ~0.99, see benchmarks/bench_voxel_rotation.py) at the cost of
-one batched matrix product and one scatter per batch.
+voxelization of the rotated mesh (mean IoU 0.985, see benchmarks/bench_voxel_rotation.py) at the
+cost of one small matrix product per sample and one scatter per batch.
 """
 
 from __future__ import annotations
@@ -110,8 +110,9 @@ class _Voxelization:
 
     Voxels the surface does not touch form 6-connected regions that lie wholly inside or outside
     (no surface separates two adjacent such voxels); each region is classified by the winding number
-    at a few of its voxels, and only a region where they disagree (a mesh with a hole joins inside
-    and outside) is evaluated voxel by voxel. Points in surface voxels use the winding number.
+    at its voxels next to the surface, and only a region where they disagree (a hole in the mesh
+    joins inside and outside) is evaluated voxel by voxel. Points in surface voxels use the winding
+    number directly.
     """
 
     def __init__(self, mesh: trimesh.Trimesh, resolution: int):
@@ -185,16 +186,12 @@ def voxelize_models(meshes: Sequence[trimesh.Trimesh], resolution: int = 32,
                     ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
     """Voxelize every mesh: grids (M,D,D,D) bool, radii (M,), rotation samples per model."""
     grids, radii, samples = [], [], []
-    for mesh in tqdm(meshes, desc="voxelize", unit="model", disable=not _tty()):
+    for mesh in tqdm(meshes, desc="voxelize", unit="model", disable=not os.isatty(2)):
         vox = _Voxelization(mesh, resolution)
         grids.append(vox.occupancy())
         radii.append(vox.radius)
         samples.append(vox.rotation_samples())
     return np.stack(grids), np.asarray(radii, dtype=np.float64), samples
-
-
-def _tty() -> bool:
-    return os.isatty(2)
 
 
 def write_voxel_store(directory: str | Path, models: Sequence, grids: np.ndarray, radii: np.ndarray,
@@ -277,9 +274,9 @@ def read_binvox(path: str | Path) -> np.ndarray:
 class VolumeRotator:
     """Occupancy volumes of models rotated by arbitrary rotations, computed on the fly.
 
-    Each model is a point set in unit-ball coordinates (see :meth:`_Voxelization.rotation_samples`),
-    stored padded to a common length by repeating its own points (duplicates mark the same voxel,
-    so no mask is needed).
+    Each model is a point set in unit-ball coordinates (:func:`voxelize_models`), kept as one
+    (3, P_i) tensor pre-scaled to voxel units; a batch rotates each sample's own points (no
+    padding to the largest model) and marks the voxels they land in.
     """
 
     def __init__(self, samples: Sequence[np.ndarray], resolution: int = 32,
@@ -288,14 +285,14 @@ class VolumeRotator:
             raise DataError("rotation samples: expected a non-empty point set for every model")
         self.resolution = resolution
         self.device = torch.device(device)
-        longest = max(len(s) for s in samples)
-        padded = np.stack([np.resize(np.asarray(s, np.float32), (longest, 3)) for s in samples])
-        self.points = torch.as_tensor(padded, device=self.device).transpose(1, 2).contiguous()
-        self.counts = np.asarray([len(s) for s in samples])
+        self.samples = [np.asarray(s, dtype=np.float32) for s in samples]
+        half = 0.5 * resolution
+        self.points = [torch.as_tensor(s.T * half, device=self.device).contiguous()
+                       for s in self.samples]
 
     @property
     def n_models(self) -> int:
-        return self.points.shape[0]
+        return len(self.points)
 
     @classmethod
     def from_meshes(cls, meshes: Sequence[trimesh.Trimesh], resolution: int = 32,
@@ -304,11 +301,10 @@ class VolumeRotator:
 
     def save(self, path: str | Path) -> None:
         """Write the point sets as ``points`` (concatenated) and ``offsets`` (M+1) to an npz."""
-        pts = self.points.transpose(1, 2).cpu().numpy()
-        concat = np.concatenate([p[:n] for p, n in zip(pts, self.counts)])
-        offsets = np.concatenate([[0], np.cumsum(self.counts)])
+        offsets = np.concatenate([[0], np.cumsum([len(s) for s in self.samples])])
         with open(path, "wb") as fh:
-            np.savez(fh, points=concat, offsets=offsets, resolution=self.resolution)
+            np.savez(fh, points=np.concatenate(self.samples), offsets=offsets,
+                     resolution=self.resolution)
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu") -> "VolumeRotator":
@@ -331,15 +327,16 @@ class VolumeRotator:
         """(B,) long model ids and (B,3,3) rotations -> (B,1,D,D,D) float32 occupancy of the
         models rotated by ``R`` (a point x of the model lands at R·x)."""
         D = self.resolution
-        ids = shape_ids.to(self.device, torch.long)
         rot = R.to(self.device, torch.float32)
-        pts = torch.bmm(rot, self.points[ids])  # (B,3,P)
-        idx = ((pts + 1.0) * (0.5 * D)).floor_().clamp_(0, D - 1).long()
-        lin = (idx[:, 0] * D + idx[:, 1]) * D + idx[:, 2]  # (B,P)
-        lin = lin + torch.arange(len(ids), device=self.device)[:, None] * (D ** 3)
-        out = torch.zeros(len(ids) * D ** 3, dtype=torch.float32, device=self.device)
-        out[lin.reshape(-1)] = 1.0
-        return out.view(len(ids), 1, D, D, D)
+        flat = []
+        with torch.autocast(self.device.type, enabled=False):  # fp32 coordinates, always
+            for b, shape_id in enumerate(shape_ids.tolist()):
+                cell = (rot[b] @ self.points[shape_id]).add_(0.5 * D).floor_().clamp_(0, D - 1)
+                ix, iy, iz = cell.long()
+                flat.append((ix * D + iy) * D + iz + b * D ** 3)
+        out = torch.zeros(len(flat) * D ** 3, dtype=torch.float32, device=self.device)
+        out[torch.cat(flat)] = 1.0
+        return out.view(len(flat), 1, D, D, D)
 
 
 def iou(a: np.ndarray | torch.Tensor, b: np.ndarray | torch.Tensor) -> float:
@@ -364,9 +361,11 @@ def plot_voxels(grids: Sequence[np.ndarray], titles: Sequence[str], path: str | 
         small = grid.reshape(resolution, f, resolution, f, resolution, f).any(axis=(1, 3, 5))
         ax = fig.add_subplot(rows, columns, k + 1, projection="3d")
         ax.voxels(small, facecolors="#4c72b0", edgecolor="#1f2f4f", linewidth=0.1)
+        ax.set(xlim=(0, resolution), ylim=(0, resolution), zlim=(0, resolution))
+        ax.set_box_aspect((1, 1, 1))
         ax.view_init(elev=20, azim=-60)
         ax.set_axis_off()
         ax.set_title(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format="png")
     plt.close(fig)

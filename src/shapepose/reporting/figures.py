@@ -272,12 +272,15 @@ def read_predictions(path: str | Path, instances: pd.DataFrame | None = None) ->
 
 
 def pick_qualitative(pred: pd.DataFrame) -> dict[str, pd.Series | None]:
-    """One good default-set example per category: retrieval correct first, then the smallest
-    rotation error, then the smallest instance_id (deterministic)."""
+    """One good default-set example per category of the test set (None where it has no default
+    instance): retrieval correct first, then the smallest rotation error, then the smallest
+    instance_id (deterministic)."""
     pool = pred[pred["in_default"].astype(bool)].assign(_wrong=lambda d: ~d["retrieval_correct"])
     pool = pool.sort_values(["_wrong", "rot_err_deg", "instance_id"], kind="mergesort")
     first = pool.groupby("category", sort=False).head(1).set_index("category")
-    return {cat: first.loc[cat] if cat in first.index else None for cat in CATEGORIES}
+    present = set(pred["category"])
+    return {cat: first.loc[cat] if cat in first.index else None
+            for cat in CATEGORIES if cat in present}
 
 
 def pick_pose_failures(pred: pd.DataFrame, k: int = 8) -> pd.DataFrame:
@@ -314,12 +317,14 @@ def read_image(path: Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def _item(mesh: trimesh.Trimesh, row: pd.Series, predicted: bool) -> RenderItem:
+def _item(mesh: trimesh.Trimesh, row: pd.Series, predicted: bool, origin: tuple[int, int]) -> RenderItem:
+    """The row's GT or predicted camera for an image cropped at ``origin`` (x, y): cropping only
+    moves the principal point."""
     prefix, cam = ("p", ("pred_px", "pred_py", "pred_distance")) if predicted else ("r", GT_CAMERA_COLUMNS)
     rotation = np.array([[row[f"{prefix}{i}{j}"] for j in range(3)] for i in range(3)], np.float64)
     return RenderItem(np.asarray(mesh.vertices), np.asarray(mesh.faces), rotation,
-                      float(row[cam[2]]), float(row[cam[0]]), float(row[cam[1]]),
-                      float(row["focal"]), float(row["viewport"]))
+                      float(row[cam[2]]), float(row[cam[0]]) - origin[0],
+                      float(row[cam[1]]) - origin[1], float(row["focal"]), float(row["viewport"]))
 
 
 def overlay_panels(row: pd.Series, meshes: Mapping[int, trimesh.Trimesh],
@@ -333,10 +338,11 @@ def overlay_panels(row: pd.Series, meshes: Mapping[int, trimesh.Trimesh],
     if image.shape[:2] != (int(row["img_h"]), int(row["img_w"])):
         raise DataError(f"{data_root / row['image_path']}: size {image.shape[1]}x{image.shape[0]}, "
                         f"expected img_w x img_h = {row['img_w']}x{row['img_h']}")
-    gt = overlay(image, _item(meshes[int(row["shape_id"])], row, False), color=GT_COLOR)
-    pr = overlay(image, _item(meshes[int(row["pred_shape_id"])], row, True), color=PRED_COLOR)
     x1, y1, x2, y2 = crop_window(row)
-    return tuple(a[y1:y2, x1:x2] for a in (image, gt, pr))
+    crop = np.ascontiguousarray(image[y1:y2, x1:x2])
+    gt = overlay(crop, _item(meshes[int(row["shape_id"])], row, False, (x1, y1)), color=GT_COLOR)
+    pr = overlay(crop, _item(meshes[int(row["pred_shape_id"])], row, True, (x1, y1)), color=PRED_COLOR)
+    return crop, gt, pr
 
 
 def _flags(row: pd.Series) -> str:
@@ -348,7 +354,7 @@ def overlay_grid(cases: Sequence[tuple[str, pd.Series | None]], meshes: Mapping[
                  data_root: Path, title: str, per_row: int) -> Figure:
     """Cases side by side, three panels each (image, GT, prediction); ``None`` leaves a note."""
     nrows = max(1, -(-len(cases) // per_row))
-    fig = Figure(figsize=(2.0 * 3 * per_row, 2.25 * nrows))
+    fig = Figure(figsize=(2.0 * 3 * per_row, 2.5 * nrows))
     axes = fig.subplots(nrows, 3 * per_row, squeeze=False)
     for ax in axes.ravel():
         ax.set_axis_off()
@@ -357,7 +363,7 @@ def overlay_grid(cases: Sequence[tuple[str, pd.Series | None]], meshes: Mapping[
     for index, (label, row) in enumerate(cases):
         panel_axes = axes[index // per_row, 3 * (index % per_row):3 * (index % per_row) + 3]
         if row is None:
-            _message(panel_axes[0], f"{label}: no test instance")
+            _message(panel_axes[0], f"{label}: no default-set instance")
             continue
         panels = overlay_panels(row, meshes, data_root)
         shape = "shape ✓" if bool(row["retrieval_correct"]) else "shape ✗"

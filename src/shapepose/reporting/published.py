@@ -81,11 +81,6 @@ RETRIEVAL_TOP1: tuple[CategoryRow, ...] = (
     _row(OURS, (0.64, 0.55, 0.77, 0.57, 0.75, 0.51, 0.39, 0.67, 0.63, 0.38, 0.53, 0.72), 0.592),
 )
 
-# Table 2's "Ours w/o embedding" and "Ours" rows, as (embedding kind) of our variants.
-RETRIEVAL_EMBEDDING: Mapping[str, str] = MappingProxyType({
-    OURS_NO_EMBEDDING: "none", OURS_NO_DISENTANGLING: "entangled", OURS: "disentangled",
-})
-
 # Table 3, pose ablation (class means); embedding None = another method.
 POSE_ABLATION: tuple[AblationRow, ...] = (
     AblationRow(GRABNER, None, None, 11.5, 0.8133),
@@ -109,4 +104,4 @@ ERROR_ANALYSIS: Mapping[str, ErrorAnalysisRow] = MappingProxyType({
 
 __all__ = ["DATASET", "CategoryRow", "AblationRow", "ErrorAnalysisRow", "GRABNER", "STARMAP", "OURS",
            "OURS_NO_EMBEDDING", "OURS_NO_DISENTANGLING", "POSE_MED_ERR", "POSE_ACC_PI6",
-           "RETRIEVAL_TOP1", "RETRIEVAL_EMBEDDING", "POSE_ABLATION", "ERROR_ANALYSIS"]
+           "RETRIEVAL_TOP1", "POSE_ABLATION", "ERROR_ANALYSIS"]

@@ -97,9 +97,10 @@ class BatchMaker:
         t = torch.from_numpy(translation_targets(df, boxes)).to(self.device)
         t_index, t_residual = self.translation.encode(t)
         batch = {
-            "images": normalize(images).to(self.device).contiguous(memory_format=torch.channels_last),
+            "images": normalize(images).to(self.device).contiguous(
+                memory_format=torch.channels_last),
             "R": R, "labels": labels, "deltas": deltas, "t_index": t_index, "t_residual": t_residual,
-            "t": t, "shape_id": torch.from_numpy(df["shape_id"].to_numpy(np.int64)).to(self.device),
+            "t": t, "shape_id": torch.tensor(df["shape_id"].to_numpy(np.int64)).to(self.device),
         }
         if self.targets is not None:
             batch["target"] = torch.from_numpy(self.targets.vectors[rows]).to(self.device)
@@ -178,7 +179,8 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
                                        rc.translation_bins).to(device)
     spec = RegressorSpec(backbone=rc.backbone, embedding=ablation.embedding, n_shapes=data.n_shapes,
                          n_bins=rotation.n, n_translation_bins=translation.n, dim=dim)
-    model = RegressionNet(spec, rc.pretrained_weights).to(device).to(memory_format=torch.channels_last)
+    model = RegressionNet(spec, rc.pretrained_weights).to(device).to(
+        memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=rc.lr)
     ckpt = resume_path("train_regressor", variant)
     fp = fingerprint(cfg, variant, data)

@@ -1,0 +1,295 @@
+"""Stage I training: the embedding network on online randomly rotated CAD volumes, its held-out
+evaluation, and the target embeddings that Stage II regresses.
+
+Every sample is a CAD model (balanced over models) rotated by a rotation drawn uniformly on SO(3);
+the volumes are made on the fly by :class:`shapepose.data.voxels.VolumeRotator`, so training never
+waits for data. Loss = shape cross-entropy + rotation bin BCE + rotation delta geodesic (the bin and
+delta targets from :class:`shapepose.geometry.bins.RotationCodec`).
+
+Reproducibility: the samples and the dropout of epoch ``e`` depend on (seed, e) only, so a run
+resumed from its checkpoint ends with the same weights as an uninterrupted one; the evaluation set is
+a fixed draw from the seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from shapepose.atomic import atomic_path
+from shapepose.data.voxels import VolumeRotator
+from shapepose.errors import DataError
+from shapepose.geometry.bins import RotationCodec
+from shapepose.geometry.rotations import geodesic_deg, random_rotations
+from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
+from shapepose.models.embedding import EmbeddingNet
+from shapepose.train.checkpoint import load_checkpoint, save_checkpoint
+from shapepose.train.runtime import autocast
+
+_EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
+PI6_DEG = 30.0
+
+
+@dataclass
+class EmbeddingSettings:
+    """What a training run depends on (a checkpoint resumes only a run with the same settings)."""
+
+    kind: str
+    seed: int
+    dim: int
+    lr: float
+    epochs: int
+    samples_per_epoch: int
+    batch_size: int
+    eval_samples: int
+    alpha: float
+    beta_deg: float | None
+    precision: str
+
+    def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
+        payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
+        return hashlib.sha256(payload + np.ascontiguousarray(bins, np.float64).tobytes()).hexdigest()[:16]
+
+
+def epoch_samples(n_shapes: int, count: int, seed: int, epoch: int
+                  ) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Shape ids (balanced: concatenated permutations), uniform rotations and a dropout seed for
+    one epoch, from (seed, epoch) alone."""
+    rng = np.random.default_rng([seed, epoch])
+    ids = np.concatenate([rng.permutation(n_shapes) for _ in range(-(-count // n_shapes))])[:count]
+    R = random_rotations(count, rng)
+    return torch.as_tensor(ids), torch.as_tensor(R, dtype=torch.float32), int(rng.integers(2**62))
+
+
+def evaluation_samples(n_shapes: int, count: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The fixed held-out set: every model in turn, each with its own uniform random rotation."""
+    rng = np.random.default_rng([seed, _EVAL_STREAM])
+    ids = np.arange(count) % n_shapes
+    return torch.as_tensor(ids), torch.as_tensor(random_rotations(count, rng), dtype=torch.float32)
+
+
+def _volumes(rotator: VolumeRotator, ids: torch.Tensor, R: torch.Tensor,
+             device: torch.device) -> torch.Tensor:
+    return rotator(ids, R).to(device).contiguous(memory_format=torch.channels_last_3d)
+
+
+@torch.no_grad()
+def run_network(model: EmbeddingNet, rotator: VolumeRotator, ids: torch.Tensor, R: torch.Tensor,
+                device: torch.device, dtype: torch.dtype | None, batch_size: int = 256
+                ) -> dict[str, torch.Tensor]:
+    """All outputs of ``model`` (eval mode, float32 on CPU) for the volumes (ids, R)."""
+    model.eval()
+    parts: dict[str, list[torch.Tensor]] = {}
+    for start in range(0, len(ids), batch_size):
+        sl = slice(start, start + batch_size)
+        volume = _volumes(rotator, ids[sl], R[sl], device)
+        with autocast(device, dtype):
+            out = model(volume)
+        for key, value in out.items():
+            parts.setdefault(key, []).append(value.float().cpu())
+    return {key: torch.cat(values) for key, values in parts.items()}
+
+
+def _nearest(queries: torch.Tensor, database: torch.Tensor,
+             exclude: torch.Tensor | None = None) -> torch.Tensor:
+    """Index of the L2-nearest database row for each query (``exclude`` (Q,D) bool masks pairs)."""
+    dist = torch.cdist(queries.double(), database.double())
+    if exclude is not None:
+        dist = dist.masked_fill(exclude, float("inf"))
+    return dist.argmin(dim=1)
+
+
+def cross_model_pose_errors(vectors: torch.Tensor, ids: torch.Tensor, R: torch.Tensor) -> np.ndarray:
+    """For each volume, the rotation error (degrees) to the volume of another model whose vector is
+    nearest: small when the vector encodes pose in the same way for every shape."""
+    same = ids[:, None] == ids[None, :]
+    match = _nearest(vectors, vectors, exclude=same)
+    return geodesic_deg(R.double().numpy(), R[match].double().numpy())
+
+
+def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: RotationCodec,
+                       ids: torch.Tensor, R: torch.Tensor, device: torch.device,
+                       dtype: torch.dtype | None) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """Held-out metrics on rotated volumes, and the per-sample errors behind the figure."""
+    out = run_network(model, rotator, ids, R, device, dtype)
+    canonical = run_network(model, rotator, torch.arange(rotator.n_models),
+                            torch.eye(3).expand(rotator.n_models, 3, 3), device, dtype)
+    shape_db = model.shape_vector(canonical["embedding"])
+    retrieved = _nearest(model.shape_vector(out["embedding"]), shape_db)
+    where = codec.bins.device
+    R_pred = codec.decode(out["bin_logits"].to(where), out["sixd"].to(where))[0].cpu()
+    pose_err = geodesic_deg(R_pred.double().numpy(), R.double().numpy())
+    pose_cross = cross_model_pose_errors(model.pose_vector(out["embedding"]), ids, R)
+    shape_cross = cross_model_pose_errors(model.shape_vector(out["embedding"]), ids, R)
+    shuffled = torch.as_tensor(np.random.default_rng(0).permutation(len(R)))
+    chance = geodesic_deg(R.double().numpy(), R[shuffled].double().numpy())
+    metrics = {
+        "shape_acc_rotated": float((out["shape_logits"].argmax(1) == ids).float().mean()),
+        "shape_retrieval_rotated_top1": float((retrieved == ids).float().mean()),
+        "pose_med_err_deg": float(np.median(pose_err)),
+        "pose_acc_pi6": float(np.mean(pose_err < PI6_DEG)),
+        "pose_vector_cross_model_med_err_deg": float(np.median(pose_cross)),
+        "pose_vector_cross_model_acc_pi6": float(np.mean(pose_cross < PI6_DEG)),
+        "shape_vector_cross_model_med_err_deg": float(np.median(shape_cross)),
+        "random_pair_med_err_deg": float(np.median(chance)),
+        "eval_samples": int(len(ids)),
+        "n_shapes": int(rotator.n_models),
+    }
+    return metrics, {"pose_vector": pose_cross, "shape_vector": shape_cross, "random pair": chance,
+                     "pose head": pose_err}
+
+
+def plot_pose_independence(errors: dict[str, np.ndarray], kind: str, path: str | Path) -> None:
+    """CDFs of the cross-model pose retrieval error by pose vector and by shape vector, beside the
+    pose head's error and random pairs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for label, err in errors.items():
+        x = np.sort(err)
+        ax.plot(x, np.arange(1, len(x) + 1) / len(x), label=f"{label} (median {np.median(x):.0f}°)")
+    ax.axvline(PI6_DEG, color="grey", lw=0.8, ls=":")
+    ax.set_xlim(0, 180)
+    ax.set_xlabel("rotation error (degrees)")
+    ax.set_ylabel("fraction of rotated volumes")
+    ax.set_title(f"{kind}: pose from the nearest volume of another model", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+class _Live:
+    """DVCLive logger of the per-epoch values (no report, no dvc.yaml, no experiment)."""
+
+    def __init__(self, directory: str | Path, resume: bool):
+        from dvclive import Live
+
+        self.live = Live(str(directory), resume=resume, dvcyaml=False, save_dvc_exp=False,
+                         report=None)
+
+    def log(self, values: dict[str, float]) -> None:
+        for key, value in values.items():
+            self.live.log_metric(key, value)
+        self.live.next_step()
+
+    def close(self) -> None:
+        self.live.end()
+
+
+def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: np.ndarray,
+                    model_dir: str | Path, live_dir: str | Path, device: torch.device,
+                    dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
+                                                         dict[str, np.ndarray]]:
+    """Train (or resume) the embedding network; returns it, its held-out metrics and errors.
+
+    ``model_dir/checkpoint.pt`` is written after every epoch and resumed from when its settings
+    match; ``model_dir/model.pt`` is the final network (weights plus constructor args in ``extra``).
+    """
+    model_dir = Path(model_dir)
+    n_shapes = rotator.n_models
+    torch.manual_seed(settings.seed)
+    model = EmbeddingNet(settings.kind, n_shapes, len(bins), settings.dim).to(device)
+    model = model.to(memory_format=torch.channels_last_3d)
+    optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
+    fingerprint = settings.fingerprint(n_shapes, bins)
+    checkpoint = model_dir / "checkpoint.pt"
+    start = 0
+    if checkpoint.is_file():
+        state = load_checkpoint(checkpoint, map_location=device)
+        if state["extra"].get("fingerprint") == fingerprint:
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            start = int(state["epoch"])
+            print(f"train_embedding: resuming {settings.kind} from {checkpoint} at epoch {start}")
+        else:
+            print(f"train_embedding: {checkpoint} is from other settings; starting afresh")
+    eval_ids, eval_R = evaluation_samples(n_shapes, settings.eval_samples, settings.seed)
+    live = _Live(live_dir, resume=start > 0)
+    metrics, errors = {}, {}
+    for epoch in range(start, settings.epochs):
+        ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch)
+        torch.manual_seed(torch_seed)
+        model.train()
+        sums = np.zeros(4)
+        batches = range(0, len(ids), settings.batch_size)
+        for first in tqdm(batches, desc=f"{settings.kind} epoch {epoch + 1}/{settings.epochs}",
+                          unit="batch", disable=not os.isatty(2)):
+            sl = slice(first, first + settings.batch_size)
+            volume = _volumes(rotator, ids[sl], R[sl], device)
+            shape_id, rot = ids[sl].to(device), R[sl].to(device)
+            labels, deltas = codec.encode(rot)
+            with autocast(device, dtype):
+                out = model(volume)
+            losses = (shape_loss(out["shape_logits"], shape_id),
+                      rotation_bin_loss(out["bin_logits"], labels),
+                      rotation_delta_loss(out["sixd"], deltas, labels))
+            loss = losses[0] + losses[1] + losses[2]
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            sums += len(shape_id) * np.array([loss.item()] + [x.item() for x in losses])
+        means = sums / len(ids)
+        metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
+        live.log({"loss": means[0], "shape_loss": means[1], "bin_loss": means[2],
+                  "delta_loss": means[3], **{k: v for k, v in metrics.items()
+                                             if isinstance(v, float)}})
+        save_checkpoint(checkpoint, model, optimizer, epoch + 1, extra={"fingerprint": fingerprint})
+        print(f"train_embedding: {settings.kind} epoch {epoch + 1}: loss {means[0]:.3f}, shape acc "
+              f"{metrics['shape_acc_rotated']:.3f}, retrieval {metrics['shape_retrieval_rotated_top1']:.3f}"
+              f", pose med {metrics['pose_med_err_deg']:.1f} deg")
+    live.close()
+    if not metrics:  # resumed after the last epoch: evaluate the finished network
+        metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
+    save_checkpoint(model_dir / "model.pt", model, None, settings.epochs,
+                    extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
+    return model, metrics, errors
+
+
+def load_embedding_net(path: str | Path, device: torch.device) -> EmbeddingNet:
+    """The trained network saved by :func:`train_embedding`, in eval mode."""
+    state = load_checkpoint(path, map_location=device)
+    args = state["extra"].get("constructor")
+    if not isinstance(args, dict):
+        raise DataError(f"{path}: field 'extra.constructor' missing; expected a model.pt written "
+                         "by the train_embedding stage")
+    model = EmbeddingNet(**args).to(device)
+    model.load_state_dict(state["model"])
+    return model.eval()
+
+
+def embed_targets(model: EmbeddingNet, rotator: VolumeRotator, shape_ids: np.ndarray,
+                  rotations: np.ndarray, device: torch.device, batch_size: int = 256
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Target embeddings (N, dim) float32 of the models ``shape_ids`` rotated by ``rotations``
+    (N,3,3), and the canonical-pose database (n_shapes, dim): the network in fp32 (the targets are
+    regression targets; bf16 would round them to 3 significant digits)."""
+    ids = torch.as_tensor(np.asarray(shape_ids, dtype=np.int64))
+    R = torch.as_tensor(np.array(rotations, dtype=np.float32))
+    targets = run_network(model, rotator, ids, R, device, None, batch_size)["embedding"]
+    n = rotator.n_models
+    db = run_network(model, rotator, torch.arange(n), torch.eye(3).expand(n, 3, 3), device, None,
+                     batch_size)["embedding"]
+    return targets.numpy().astype(np.float32), db.numpy().astype(np.float32)
+
+
+def write_targets(directory: str | Path, kind: str, targets: np.ndarray, shape_db: np.ndarray,
+                  retrieval_slice: tuple[int, int]) -> None:
+    """Write targets.npy, shape_db.npy and meta.json into a directory, atomically as a whole."""
+    with atomic_path(directory, directory=True) as tmp:
+        np.save(tmp / "targets.npy", targets)
+        np.save(tmp / "shape_db.npy", shape_db)
+        (tmp / "meta.json").write_text(json.dumps(
+            {"kind": kind, "dim": int(targets.shape[1]), "retrieval_slice": list(retrieval_slice),
+             "n_instances": int(len(targets)), "n_shapes": int(len(shape_db))}, indent=2) + "\n")

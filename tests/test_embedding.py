@@ -1,0 +1,174 @@
+"""The Stage I embedding network, its training stage and the target-embedding stage."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+import trimesh
+import yaml
+
+from shapepose.compose import compose_params
+from shapepose.data.meshes import CadModel, write_cad_models
+from shapepose.data.prepared import ROTATION_COLUMNS
+from shapepose.geometry.rotations import random_rotations
+from shapepose.geometry.so3_grid import rotation_bins
+from shapepose.models.embedding import EmbeddingNet
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("kind,head_in", [("disentangled", 32), ("entangled", 64)])
+def test_output_shapes_and_split(kind: str, head_in: int) -> None:
+    torch.manual_seed(0)
+    net = EmbeddingNet(kind, n_shapes=5, n_bins=8, dim=64).eval()
+    vol = (torch.rand(3, 1, 32, 32, 32) > 0.8).float()
+    out = net(vol)
+    assert out["embedding"].shape == (3, 64)
+    assert out["shape_logits"].shape == (3, 5)
+    assert out["bin_logits"].shape == (3, 8) and out["sixd"].shape == (3, 8, 6)
+    emb = out["embedding"]
+    assert net.shape_vector(emb).shape == (3, head_in) and net.pose_vector(emb).shape == (3, head_in)
+    assert torch.equal(net.embed(vol), emb)
+    if kind == "disentangled":
+        assert torch.equal(torch.cat([net.shape_vector(emb), net.pose_vector(emb)], 1), emb)
+        # the shape head reads only the shape half, the pose head only the pose half
+        changed = emb.clone()
+        changed[:, 32:] += 1.0
+        assert torch.equal(net.shape_head(net.shape_vector(changed)), out["shape_logits"])
+        assert not torch.equal(net.bin_head(net.pose_vector(changed)), out["bin_logits"])
+    else:
+        assert torch.equal(net.shape_vector(emb), emb) and torch.equal(net.pose_vector(emb), emb)
+
+
+def test_trunk_is_voxnet_sized() -> None:
+    net = EmbeddingNet("disentangled", n_shapes=79, n_bins=32)
+    convs = [m for m in net.trunk if isinstance(m, torch.nn.Conv3d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (1, 32, (5, 5, 5), (2, 2, 2)), (32, 32, (3, 3, 3), (1, 1, 1))]
+    linear = [m for m in net.trunk if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linear] == [(6912, 1024)]
+    with pytest.raises(ValueError, match="32,32,32"):
+        net.embed(torch.zeros(1, 1, 16, 16, 16))
+
+
+def _run_stage(script: str, *args: str) -> None:
+    argv = sys.argv
+    sys.argv = [script, *args]
+    try:
+        runpy.run_path(str(ROOT / "stages" / script), run_name="__main__")
+    finally:
+        sys.argv = argv
+
+
+def _tiny_project(root: Path) -> None:
+    """params.yaml (smoke profile shrunk further), a 4-model CAD store, bins and instances."""
+    params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
+    params["embedding"].update(dim=64, bins=8, epochs=2, samples_per_epoch=96, batch_size=32,
+                               eval_samples=40)
+    params["device"] = {"precision": "bf16", "workers": 1}
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    meshes = [trimesh.creation.box((0.8, 0.4, 0.3)), trimesh.creation.cylinder(0.2, 0.9),
+              trimesh.util.concatenate([trimesh.creation.box((0.9, 0.2, 0.2)),
+                                        trimesh.creation.box((0.2, 0.2, 0.7))]),
+              trimesh.creation.icosphere(2, radius=0.4).apply_translation((0.2, 0, 0))]
+    models = [CadModel(k, "car", k, m) for k, m in enumerate(meshes)]
+    write_cad_models(models, root / "data/prepared/cad")
+    (root / "data/bins").mkdir(parents=True)
+    np.save(root / "data/bins/so3_8.npy", rotation_bins(8, "hopf"))
+    R = random_rotations(10, np.random.default_rng(5))
+    table = pd.DataFrame({"shape_id": np.arange(10) % 4})
+    for k, col in enumerate(ROTATION_COLUMNS):
+        table[col] = R.reshape(10, 9)[:, k]
+    table.to_parquet(root / "data/prepared/instances.parquet")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The tiny project, voxelized and trained twice from scratch in two copies."""
+    runs = {}
+    mp = pytest.MonkeyPatch()
+    try:
+        for name in ("a", "b"):
+            root = tmp_path_factory.mktemp(f"project_{name}")
+            _tiny_project(root)
+            mp.chdir(root)
+            mp.setenv("SHAPEPOSE_DEVICE", "cpu")
+            _run_stage("voxelize.py")
+            _run_stage("train_embedding.py", "disentangled")
+            runs[name] = root
+        _run_stage("train_embedding.py", "entangled")
+        for kind in ("disentangled", "entangled"):
+            _run_stage("embed_targets.py", kind)
+    finally:
+        mp.undo()
+    return runs
+
+
+def test_voxelize_stage_outputs(trained: dict[str, Path]) -> None:
+    root = trained["b"]
+    vox = np.load(root / "data/voxels/voxels.npy")
+    assert vox.shape == (4, 32, 32, 32) and vox.dtype == bool
+    index = json.loads((root / "data/voxels/models.json").read_text())
+    assert [m["shape_id"] for m in index] == [0, 1, 2, 3]
+    from shapepose.data.voxels import read_binvox
+    np.testing.assert_array_equal(read_binvox(root / "data/voxels/binvox/002.binvox"), vox[2])
+    assert (root / "reports/figures/voxels.png").stat().st_size > 1000
+
+
+def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> None:
+    a = json.loads((trained["a"] / "metrics/embedding/disentangled.json").read_text())
+    b = json.loads((trained["b"] / "metrics/embedding/disentangled.json").read_text())
+    assert a == b  # same seed, same metrics
+    for key in ("shape_acc_rotated", "shape_retrieval_rotated_top1", "pose_med_err_deg",
+                "pose_acc_pi6", "pose_vector_cross_model_med_err_deg"):
+        assert key in a
+    assert 0 <= a["shape_acc_rotated"] <= 1 and 0 <= a["pose_med_err_deg"] <= 180
+    root = trained["b"]
+    for kind in ("disentangled", "entangled"):
+        state = torch.load(root / f"models/embedding/{kind}/model.pt", weights_only=True)
+        assert state["extra"]["constructor"] == {"kind": kind, "n_shapes": 4, "n_bins": 8, "dim": 64}
+        assert (root / f"models/embedding/{kind}/checkpoint.pt").is_file()
+        assert (root / f"reports/figures/pose_independence_{kind}.png").is_file()
+        assert (root / f"metrics/train/embedding/{kind}/metrics.json").is_file()
+    wa = torch.load(trained["a"] / "models/embedding/disentangled/model.pt", weights_only=True)
+    wb = torch.load(root / "models/embedding/disentangled/model.pt", weights_only=True)
+    assert all(torch.equal(wa["model"][k], wb["model"][k]) for k in wa["model"])
+
+
+def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path]) -> None:
+    from shapepose.data.voxels import VolumeRotator
+    from shapepose.train.embedding import load_embedding_net
+
+    root = trained["b"]
+    table = pd.read_parquet(root / "data/prepared/instances.parquet")
+    for kind, half in (("disentangled", 32), ("entangled", 64)):
+        out = root / "data/targets" / kind
+        targets, db = np.load(out / "targets.npy"), np.load(out / "shape_db.npy")
+        meta = json.loads((out / "meta.json").read_text())
+        assert targets.shape == (10, 64) and targets.dtype == np.float32 and db.shape == (4, 64)
+        assert meta["kind"] == kind and meta["dim"] == 64 and meta["retrieval_slice"] == [0, half]
+        net = load_embedding_net(root / f"models/embedding/{kind}/model.pt", torch.device("cpu"))
+        rotator = VolumeRotator.load(root / "data/voxels/samples.npz")
+        row = 7
+        R = torch.as_tensor(table[ROTATION_COLUMNS].to_numpy()[row].reshape(1, 3, 3),
+                            dtype=torch.float32)
+        with torch.no_grad():
+            expected = net.embed(rotator(torch.tensor([table["shape_id"][row]]), R))
+            canonical = net.embed(rotator(torch.tensor([1]), torch.eye(3)[None]))
+        np.testing.assert_allclose(targets[row], expected[0].numpy(), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(db[1], canonical[0].numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_bad_kind_exits_with_a_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        _run_stage("train_embedding.py", "sideways")
+    assert exc.value.code == 2 and "disentangled" in capsys.readouterr().err

@@ -1,0 +1,217 @@
+"""SynthPascal: CAD builders, the on-disk format, determinism and the official reader on the output."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+import trimesh
+
+from shapepose.categories import CAD_COUNTS, CATEGORIES
+from shapepose.config import SynthConfig
+from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, model_count
+from shapepose.synth.generate import generate_dataset, plan_jobs
+from shapepose.synth.scenes import background, photos, sample_viewpoint
+
+# (category, keypoint that must be higher, keypoint that must be lower)
+ABOVE = [("car", "upper_left_windshield", "left_front_wheel"), ("bottle", "mouth", "bottom"),
+         ("chair", "back_upper_left", "seat_upper_left"), ("bus", "body_front_left_upper", "left_front_wheel"),
+         ("tvmonitor", "front_top_left", "front_bottom_left"), ("sofa", "top_left_corner", "front_bottom_left"),
+         ("aeroplane", "rudder_upper", "tail"), ("bicycle", "head_center", "left_front_wheel"),
+         ("motorbike", "left_handle_center", "left_front_wheel"), ("train", "head_top", "head_left_bottom"),
+         ("diningtable", "top_up", "leg_upper_left"), ("boat", "head", "head_down")]
+# (category, keypoint at the front (y < 0), keypoint at the back (y > 0))
+FRONT = [("car", "left_front_light", "left_back_trunk"), ("bus", "body_front_left_lower", "body_back_left_lower"),
+         ("aeroplane", "noselanding", "tail"), ("bicycle", "left_front_wheel", "left_back_wheel"),
+         ("motorbike", "headlight_center", "back_seat"), ("boat", "head", "tail"),
+         ("chair", "seat_lower_left", "back_upper_left"), ("sofa", "seat_bottom_left", "left_bottom_back"),
+         ("tvmonitor", "front_top_left", "back_top_left"), ("train", "head_left_bottom", "tail_left_bottom")]
+
+
+@pytest.fixture(scope="module")
+def database():
+    return build_database(list(CATEGORIES))
+
+
+def test_database_counts(database) -> None:
+    assert {c: len(m) for c, m in database.items()} == CAD_COUNTS
+    assert sum(len(m) for m in database.values()) == 79
+    assert model_count("car", 3) == 30
+    assert len(build_database(["train"], cad_scale=3)["train"]) == 12
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_builders_give_valid_normalised_meshes(database, category: str) -> None:
+    for model in database[category]:
+        v, f = model.vertices, model.faces
+        assert len(v) > 0 and len(f) > 0 and np.isfinite(v).all()
+        assert f.min() >= 0 and f.max() < len(v)
+        lo, hi = v.min(axis=0), v.max(axis=0)
+        assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=1e-6)
+        assert np.allclose((lo + hi) / 2, 0.0, atol=1e-9)
+        assert set(model.keypoints) <= set(KEYPOINT_NAMES[category])
+        assert len(model.keypoints) >= len(KEYPOINT_NAMES[category]) // 2
+        if category not in ("boat", "aeroplane"):  # z up: stands on a base as wide as itself
+            bottom = v[v[:, 2] < lo[2] + 0.05 * (hi[2] - lo[2])]
+            spread = (bottom[:, :2].max(axis=0) - bottom[:, :2].min(axis=0)) / (hi - lo)[:2]
+            assert spread.max() > 0.3, (model.subtype, spread)
+
+
+@pytest.mark.parametrize("category,high,low", ABOVE)
+def test_z_is_up(database, category: str, high: str, low: str) -> None:
+    for model in database[category]:
+        if high in model.keypoints and low in model.keypoints:
+            assert model.keypoints[high][2] > model.keypoints[low][2], (model.subtype, high, low)
+
+
+@pytest.mark.parametrize("category,front,back", FRONT)
+def test_front_is_minus_y(database, category: str, front: str, back: str) -> None:
+    for model in database[category]:
+        assert model.keypoints[front][1] < 0, (model.subtype, front)
+        assert model.keypoints[front][1] < model.keypoints[back][1], (model.subtype, front, back)
+        # left is +x (the object's own left when it faces -y)
+        left = [p for n, p in model.keypoints.items() if "left" in n]
+        right = [p for n, p in model.keypoints.items() if "right" in n]
+        assert np.mean([p[0] for p in left]) > 0 > np.mean([p[0] for p in right])
+
+
+def test_asymmetric_details_define_the_front(database) -> None:
+    bottle = database["bottle"][0]
+    label = next(p for p in bottle.parts if p.name == "label")
+    assert label.vertices[:, 1].mean() < -0.01          # the label faces the front
+    monitor = database["tvmonitor"][0]
+    screen = next(p for p in monitor.parts if p.name == "screen")
+    stand = [p for p in monitor.parts if p.name == "dark"]
+    assert screen.vertices[:, 1].mean() < 0 < np.mean([p.vertices[:, 1].mean() for p in stand])
+
+
+def test_models_within_a_category_differ(database) -> None:
+    for category, models in database.items():
+        extents = np.array([m.vertices.max(0) - m.vertices.min(0) for m in models])
+        for i in range(len(models)):
+            for j in range(i + 1, len(models)):
+                same_shape = len(models[i].vertices) == len(models[j].vertices) and \
+                    np.allclose(models[i].vertices, models[j].vertices)
+                assert not same_shape, (category, i, j)
+        assert extents.std(axis=0).max() > 0.005, category
+
+
+def test_build_model_is_deterministic() -> None:
+    a, b = build_model("car", 3), build_model("car", 3)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+
+
+def test_viewpoint_priors_are_biased() -> None:
+    rng = np.random.default_rng(0)
+    car = np.array([sample_viewpoint("car", rng) for _ in range(2000)])
+    bottle = np.array([sample_viewpoint("bottle", rng) for _ in range(2000)])
+    aero = np.array([sample_viewpoint("aeroplane", rng) for _ in range(2000)])
+    frontal = lambda az: np.mean(np.minimum(az % 360, 360 - az % 360) < 30)  # noqa: E731
+    assert frontal(bottle[:, 0]) > 0.6 > frontal(car[:, 0])
+    assert abs(np.median(car[:, 1]) - 7) < 3 and np.std(aero[:, 1]) > np.std(car[:, 1])
+    assert np.abs(car[:, 2]).max() <= 15
+    for ang in (car, bottle, aero):
+        assert ((ang[:, 0] >= 0) & (ang[:, 0] < 360)).all()
+
+
+def test_backgrounds_are_never_flat() -> None:
+    assert len(photos()) >= 10
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        img = background(rng, 96, 72)
+        assert img.shape == (72, 96, 3) and img.dtype == np.uint8
+        assert img.reshape(-1, 3).std(axis=0).max() > 3
+
+
+def _tree_digest(root: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+TINY = SynthConfig(train_images=14, test_images=10, width=96, height=72, max_objects=3, cad_scale=1)
+CATS = ["car", "chair", "bottle", "tvmonitor"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("synth") / "a"
+    return out, generate_dataset(TINY, CATS, 0, out, workers=1)
+
+
+def test_same_seed_identical_files_any_worker_count(tiny, tmp_path: Path) -> None:
+    out, _ = tiny
+    again = tmp_path / "b"
+    generate_dataset(TINY, CATS, 0, again, workers=2)
+    assert _tree_digest(out) == _tree_digest(again)
+    other = tmp_path / "c"
+    generate_dataset(TINY, CATS, 1, other, workers=1)
+    assert _tree_digest(out) != _tree_digest(other)
+
+
+def test_layout_and_splits(tiny) -> None:
+    out, stats = tiny
+    jobs = plan_jobs(TINY, CATS, 0)
+    assert len(jobs) == 24 and all(j.split == "test" for j in jobs[14:])
+    assert {j.source for j in jobs[:14]} == {"imagenet", "pascal"}
+    main = out / "PASCAL/VOCdevkit/VOC2012/ImageSets/Main"
+    for cat in CATS:
+        assert (out / "CAD" / f"{cat}.mat").is_file()
+        assert len(list((out / "CAD" / cat).glob("*.off"))) == CAD_COUNTS[cat]
+        for split in ("train", "val"):
+            assert (out / "Image_sets" / f"{cat}_imagenet_{split}.txt").is_file()
+            assert (main / f"{cat}_{split}.txt").is_file()
+    val_ids = (main / "val.txt").read_text().split()
+    assert len(val_ids) == sum(1 for img in stats["images"] if img["split"] == "test" and img["present"])
+    for line in (main / "car_val.txt").read_text().splitlines():
+        image_id, label = line.split()
+        present = (out / "Annotations" / "car_pascal" / f"{image_id}.mat").is_file()
+        assert (label in ("1", "0")) == present
+    for img in stats["images"]:
+        for cat in img["present"]:
+            folder = f"{cat}_{img['source']}"
+            assert (out / "Images" / folder / f"{img['image_id']}.{img['ext']}").is_file()
+            assert (out / "Annotations" / folder / f"{img['image_id']}.mat").is_file()
+
+
+def test_annotation_nesting_and_cad_mat(tiny) -> None:
+    out, stats = tiny
+    img = next(i for i in stats["images"] if i["present"])
+    cat = img["present"][0]
+    record = scipy.io.loadmat(out / "Annotations" / f"{cat}_{img['source']}" / f"{img['image_id']}.mat")["record"]
+    objects = record["objects"][0][0]
+    assert objects.shape == (1, len(img["objects"]))
+    for obj, summary in zip(objects[0], img["objects"]):
+        assert str(obj["class"][0]) == summary["category"]
+        x1, y1, x2, y2 = obj["bbox"][0]
+        assert [int(x1) - 1, int(y1) - 1, int(x2), int(y2)] == summary["bbox"]
+        if summary["azimuth"] is None:
+            assert obj["viewpoint"].size == 0 and obj["cad_index"].size == 0
+        else:
+            assert float(obj["viewpoint"]["azimuth"][0][0][0][0]) == pytest.approx(summary["azimuth"])
+            assert int(obj["cad_index"][0][0]) == summary["cad_index"] + 1
+    cad = scipy.io.loadmat(out / "CAD" / "car.mat")["car"]
+    assert cad.shape == (1, CAD_COUNTS["car"])
+    first = cad[0, 0]
+    mesh = trimesh.load(out / "CAD" / "car" / "01.off", process=False)
+    assert np.allclose(first["vertices"], mesh.vertices, atol=1e-7)
+    assert np.array_equal(first["faces"].astype(int) - 1, mesh.faces)
+    assert [str(n[0]) for n in first["pnames"][0]] == list(KEYPOINT_NAMES["car"])
+    assert first["left_front_light"].shape == (1, 3) and first["left_front_light"][0, 1] < 0
+
+
+def test_official_reader_reads_the_generation(tiny) -> None:
+    reader = pytest.importorskip("shapepose.data.pascal3d")
+    out, stats = tiny
+    table = reader.load_instances(out, CATS)
+    posed = [(img, o) for img in stats["images"] for o in img["objects"] if o["azimuth"] is not None]
+    assert len(table) == len(posed)
+    assert set(table.split) == {"train", "test"}
+    assert (table.split == "test").sum() == sum(1 for img, _ in posed if img["split"] == "test")
+    assert ((table.x2 > table.x1) & (table.y2 > table.y1)).all()
+    assert table.x1.min() >= 0 and table.x2.max() <= TINY.width and table.y2.max() <= TINY.height

@@ -44,9 +44,11 @@ stages:
     deps:
       - stages/voxelize.py
       - src/shapepose/data/voxels.py
+      - src/shapepose/data/meshes.py
       - data/prepared/cad
     params:
       - voxelize
+      - device.workers
     outs:
       - data/voxels
       - reports/figures/voxels.png:
@@ -106,6 +108,8 @@ stages:
       deps:
         - stages/embed_targets.py
         - src/shapepose/models/embedding.py
+        - src/shapepose/train/embedding.py
+        - src/shapepose/data/prepared.py
         - src/shapepose/data/voxels.py
         - models/embedding/${item}
         - data/voxels

@@ -17,8 +17,8 @@ embedding:
   - entangled
   dim: 1024
   bins: 32
-  lr: 0.0001
-  epochs: 8
+  lr: 0.001
+  epochs: 10
   samples_per_epoch: 5000
   batch_size: 64
   eval_samples: 2000
@@ -45,7 +45,7 @@ ablations:
     embedding: disentangled
     bins: 32
 regressor:
-  lr: 0.0001
+  lr: 0.001
   jitter: 0.05
   blur_p: 0.2
   val_fraction: 0.1
@@ -53,7 +53,7 @@ regressor:
   pretrained_weights: null
   backbone: resnet10
   image_size: 64
-  epochs: 12
+  epochs: 15
   batch_size: 64
 report:
   qualitative_variant: full-b32

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from shapepose.atomic import atomic_path, write_json
-from shapepose.config import ConfigError, load_params
+from shapepose.config import ablation_of, load_params
 from shapepose.data.prepared import load_prepared
 from shapepose.errors import stage_main
 from shapepose.evaluation.inference import load_regressor
@@ -20,9 +20,7 @@ def main() -> None:
     parser.add_argument("variant", help="a key of `ablations` in params.yaml")
     args = parser.parse_args()
     cfg = load_params()
-    if args.variant not in cfg.ablations:
-        raise ConfigError(f"params.yaml: 'ablations' has no variant {args.variant!r} "
-                          f"(known: {sorted(cfg.ablations)})")
+    ablation = ablation_of(cfg, args.variant)
     set_threads(cfg.device.workers)
     device = select_device()
     trained = load_regressor(Path("models/regressor") / args.variant, device)
@@ -30,7 +28,6 @@ def main() -> None:
     pred, metrics = evaluate_variant(trained, data, list(cfg.data.categories),
                                      cfg.regressor.batch_size,
                                      resolve_dtype(cfg.device.precision, device), device)
-    ablation = cfg.ablations[args.variant]
     summary = {"variant": args.variant, "embedding": ablation.embedding, "bins": ablation.bins,
                "dataset": cfg.data.name, **metrics}
     summary["retrieval"] = {"method": "classifier" if ablation.embedding == "none" else "embedding",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from shapepose.config import ConfigError, load_params
+from shapepose.config import ablation_of, load_params
 from shapepose.errors import stage_main
 from shapepose.train.regressor import train_regressor
 
@@ -15,9 +15,7 @@ def main() -> None:
     parser.add_argument("variant", help="a key of `ablations` in params.yaml")
     args = parser.parse_args()
     cfg = load_params()
-    if args.variant not in cfg.ablations:
-        raise ConfigError(f"params.yaml: 'ablations' has no variant {args.variant!r} "
-                          f"(known: {sorted(cfg.ablations)})")
+    ablation_of(cfg, args.variant)
     val = train_regressor(cfg, args.variant, prepared_dir=Path("data/prepared"),
                           bins_dir=Path("data/bins"), targets_root=Path("data/targets"),
                           out_dir=Path("models/regressor") / args.variant,

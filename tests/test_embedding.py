@@ -134,7 +134,7 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
     for kind in ("disentangled", "entangled"):
         state = torch.load(root / f"models/embedding/{kind}/model.pt", weights_only=True)
         assert state["extra"]["constructor"] == {"kind": kind, "n_shapes": 4, "n_bins": 8, "dim": 64}
-        assert (root / f"models/embedding/{kind}/checkpoint.pt").is_file()
+        assert not (root / f"checkpoints/train_embedding/{kind}.pt").exists()  # removed when done
         assert (root / f"reports/figures/pose_independence_{kind}.png").is_file()
         assert (root / f"metrics/train/embedding/{kind}/metrics.json").is_file()
     wa = torch.load(trained["a"] / "models/embedding/disentangled/model.pt", weights_only=True)
@@ -157,7 +157,7 @@ def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path
         net = load_embedding_net(root / f"models/embedding/{kind}/model.pt", torch.device("cpu"))
         rotator = VolumeRotator.load(root / "data/voxels/samples.npz")
         row = 7
-        R = torch.as_tensor(table[ROTATION_COLUMNS].to_numpy()[row].reshape(1, 3, 3),
+        R = torch.as_tensor(table[ROTATION_COLUMNS].to_numpy(np.float32)[row].reshape(1, 3, 3),
                             dtype=torch.float32)
         with torch.no_grad():
             expected = net.embed(rotator(torch.tensor([table["shape_id"][row]]), R))

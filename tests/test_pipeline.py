@@ -9,6 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -28,19 +31,30 @@ def _copy_project(dest: Path) -> None:
             shutil.copy2(src, dest / rel)
 
 
-@pytest.mark.slow
-def test_smoke_pipeline_end_to_end(tmp_path: Path) -> None:
+ENV = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+       "DVC_NO_ANALYTICS": "1"}
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A copy of the project after `dvc repro` on the smoke profile (run once for this module)."""
+    tmp_path = tmp_path_factory.mktemp("smoke")
     _copy_project(tmp_path)
     params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-           "DVC_NO_ANALYTICS": "1"}
     git = ["git", "-c", "user.name=shapepose-test", "-c", "user.email=test@localhost"]
     subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
     subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
     subprocess.run(git + ["commit", "-qm", "smoke"], cwd=tmp_path, check=True)
-    run = subprocess.run([DVC, "repro"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    run = subprocess.run([DVC, "repro"], cwd=tmp_path, env=ENV, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
+    return tmp_path
+
+
+@pytest.mark.slow
+def test_smoke_pipeline_produces_every_product(smoke: Path) -> None:
+    tmp_path = smoke
+    params = yaml.safe_load((tmp_path / "params.yaml").read_text())
 
     for variant, row in params["ablations"].items():
         metrics = json.loads((tmp_path / "metrics/eval" / f"{variant}.json").read_text())
@@ -53,5 +67,77 @@ def test_smoke_pipeline_end_to_end(tmp_path: Path) -> None:
     for table in ("pose_comparison", "retrieval_comparison", "pose_ablation", "error_analysis"):
         for ext in ("md", "tex", "csv"):
             assert (tmp_path / "reports/tables" / f"{table}.{ext}").is_file()
-    status = subprocess.run([DVC, "status"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    status = subprocess.run([DVC, "status"], cwd=tmp_path, env=ENV, capture_output=True, text=True)
     assert "changed" not in status.stdout, status.stdout
+
+
+def _predict(root: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(Path(sys.executable).with_name("shapepose")), "predict", *args],
+                          cwd=root, env=ENV, capture_output=True, text=True)
+
+
+@pytest.mark.slow
+def test_predict_agrees_with_evaluate(smoke: Path, tmp_path: Path) -> None:
+    pred = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").head(4)
+    for _, row in pred.iterrows():
+        run = _predict(smoke, f"data/synth/{row.image_path}", "--box",
+                       f"{row.x1},{row.y1},{row.x2},{row.y2}", "--model", "models/regressor/full-b32",
+                       "--out", str(tmp_path))
+        assert run.returncode == 0, run.stderr
+        (out,) = json.loads(run.stdout)
+        assert out["shape"]["shape_id"] == row.pred_shape_id
+        expected = row[[f"p{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float).reshape(3, 3)
+        assert np.allclose(out["rotation"], expected, atol=1e-4)
+        assert Path(out["mesh"]).is_file()
+
+
+@pytest.mark.slow
+def test_predict_overlay_matches_the_rendered_prediction(smoke: Path, tmp_path: Path) -> None:
+    from shapepose.data.meshes import read_cad_models
+    from shapepose.synth.render import Renderer, RenderItem
+
+    row = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").iloc[0]
+    image_path = smoke / "data/synth" / row.image_path
+    run = _predict(smoke, str(image_path), "--box", f"{row.x1},{row.y1},{row.x2},{row.y2}",
+                   "--model", "models/regressor/full-b32", "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    (out,) = json.loads(run.stdout)
+    photo = cv2.cvtColor(cv2.imread(str(image_path)), cv2.COLOR_BGR2RGB)
+    overlay = cv2.cvtColor(cv2.imread(out["overlay"]), cv2.COLOR_BGR2RGB)
+    mesh = read_cad_models(smoke / "data/prepared/cad")[out["shape"]["shape_id"]].mesh
+    cam = out["camera"]
+    rendered = Renderer(photo.shape[1], photo.shape[0]).render([RenderItem(
+        np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(out["rotation"]),
+        cam["distance"], cam["px"], cam["py"])])
+    silhouette = rendered.instance > 0
+    changed = np.any(overlay != photo, axis=2)
+    if silhouette.sum() == 0:
+        pytest.skip("the predicted pose puts the model outside the image")
+    assert (changed & silhouette).sum() / silhouette.sum() > 0.95   # the overlay covers it
+    assert (changed & ~silhouette).sum() / silhouette.sum() < 0.5    # and little else (outline)
+
+
+@pytest.mark.slow
+def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path) -> None:
+    row = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").iloc[0]
+    image = f"data/synth/{row.image_path}"
+    model = ["--model", "models/regressor/full-b32", "--out", str(tmp_path)]
+    not_an_image = tmp_path / "notes.jpg"
+    not_an_image.write_text("not an image")
+    foreign = tmp_path / "foreign-model"
+    shutil.copytree(smoke / "models/regressor/full-b32", foreign)
+    meta = json.loads((foreign / "meta.json").read_text())
+    meta["cad_fingerprint"] = "0" * 16
+    (foreign / "meta.json").write_text(json.dumps(meta))
+    cases = {
+        "not a readable image": [str(not_an_image), "--box", "0,0,5,5", *model],
+        "outside": [image, "--box", f"0,0,{row.img_w + 10},{row.img_h}", *model],
+        "empty": [image, "--box", "10,10,10,20", *model],
+        "no such model": [image, "--box", "0,0,5,5", "--model", str(tmp_path / "nowhere")],
+        "another CAD database": [image, "--box", "0,0,5,5", "--model", str(foreign)],
+        "no such file": [str(tmp_path / "missing.jpg"), "--box", "0,0,5,5", *model],
+    }
+    for needle, args in cases.items():
+        run = _predict(smoke, *args)
+        assert run.returncode == 2, (needle, run.stderr)
+        assert needle in run.stderr and "Traceback" not in run.stderr, (needle, run.stderr)

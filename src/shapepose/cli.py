@@ -27,7 +27,7 @@ from shapepose.evaluation.inference import TrainedRegressor, decode, load_regres
 from shapepose.data.augment import cut_crops, normalize, object_boxes
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_euler
-from shapepose.train.runtime import select_device
+from shapepose.train.runtime import autocast, resolve_dtype, select_device
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 FOCAL_PX = 3000.0   # PASCAL3D+ viewport x focal: the "common camera model" of the up-to-scale pose
@@ -122,8 +122,9 @@ def default_model(metrics_dir: Path = Path("metrics/eval"),
 
 def predict_image(trained: TrainedRegressor, models: list[CadModel], image_path: Path,
                   boxes: list[tuple[float, ...]], crop_size: int, margin: float,
-                  device: torch.device) -> list[dict]:
-    """Predictions for the boxes of one image, through the same crop path as ``prepare``."""
+                  device: torch.device, dtype: torch.dtype | None) -> list[dict]:
+    """Predictions for the boxes of one image, through the same crop path and precision as the
+    ``evaluate`` stage (so the two agree on the same objects)."""
     image = read_image(image_path)
     h, w = image.shape[:2]
     for box in boxes:
@@ -134,8 +135,9 @@ def predict_image(trained: TrainedRegressor, models: list[CadModel], image_path:
     net_boxes = object_boxes(df)
     images = cut_crops(torch.from_numpy(crops), cache_boxes, net_boxes, trained.image_size)
     images = normalize(images).to(device).contiguous(memory_format=torch.channels_last)
-    with torch.no_grad():
-        pred = decode(trained.model(images), trained.decoder)
+    with torch.no_grad(), autocast(device, dtype):
+        out = trained.model(images)
+    pred = decode(out, trained.decoder)
     R = pred["rotation"].cpu().numpy().astype(np.float64)
     t = pred["translation"].cpu().numpy().astype(np.float64)
     side = net_boxes[:, 2]
@@ -209,7 +211,7 @@ def cmd_predict(args: argparse.Namespace) -> None:
     results = []
     for img in images:
         results += predict_image(trained, models, img, boxes[img], meta["crop_size"],
-                                 meta["crop_margin"], device)
+                                 meta["crop_margin"], device, resolve_dtype(meta["precision"], device))
     if not args.no_outputs:
         write_outputs(results, models, Path(args.out))
     print(json.dumps(results, indent=2))

@@ -216,3 +216,11 @@ def load_params(path: str | Path = "params.yaml", check_root: bool = False) -> C
 def to_dict(cfg: Config) -> dict[str, Any]:
     """The config as plain Python data (for logging and checkpoints)."""
     return dataclasses.asdict(cfg)
+
+
+def ablation_of(cfg: Config, variant: str) -> Ablation:
+    """The ablation row of ``variant``, or a ConfigError listing the known variants."""
+    if variant not in cfg.ablations:
+        raise ConfigError(f"params.yaml: 'ablations' has no variant {variant!r} "
+                          f"(known: {sorted(cfg.ablations)})")
+    return cfg.ablations[variant]

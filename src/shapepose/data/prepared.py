@@ -32,9 +32,9 @@ class Prepared:
         return np.array(df[ROTATION_COLUMNS].to_numpy(np.float64), copy=True).reshape(-1, 3, 3)
 
 
-def cad_index(prepared_dir: str | Path) -> tuple[int, str]:
-    """Number of CAD models and a fingerprint of ``cad/models.json``."""
-    path = Path(prepared_dir) / "cad" / "models.json"
+def cad_index(cad_dir: str | Path) -> tuple[int, str]:
+    """Number of CAD models in a CAD store and a fingerprint of its ``models.json``."""
+    path = Path(cad_dir) / "models.json"
     if not path.is_file():
         raise DataError(f"{path}: missing (run the `prepare` stage first)")
     raw = path.read_bytes()
@@ -53,7 +53,7 @@ def load_prepared(prepared_dir: str | Path = "data/prepared") -> Prepared:
     if crops.ndim != 4 or crops.shape[0] != len(table) or crops.shape[3] != 3:
         raise DataError(f"{crops_path}: expected ({len(table)}, S, S, 3) crops aligned with "
                         f"{table_path}, got shape {crops.shape}")
-    n_shapes, fingerprint = cad_index(prepared_dir)
+    n_shapes, fingerprint = cad_index(prepared_dir / "cad")
     return Prepared(table=table.reset_index(drop=True), crops=torch.from_numpy(crops),
                     cache_boxes=table[["crop_cx", "crop_cy", "crop_side"]].to_numpy(np.float64),
                     n_shapes=n_shapes, cad_fingerprint=fingerprint)

@@ -30,7 +30,7 @@ from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.rotations import geodesic_deg, random_rotations
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
-from shapepose.train.checkpoint import load_checkpoint, save_checkpoint
+from shapepose.train.checkpoint import load_checkpoint, resume_path, save_checkpoint
 from shapepose.train.runtime import autocast
 
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
@@ -193,8 +193,9 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
                                                          dict[str, np.ndarray]]:
     """Train (or resume) the embedding network; returns it, its held-out metrics and errors.
 
-    ``model_dir/checkpoint.pt`` is written after every epoch and resumed from when its settings
-    match; ``model_dir/model.pt`` is the final network (weights plus constructor args in ``extra``).
+    A checkpoint (``checkpoints/train_embedding/<kind>.pt``, outside DVC's outs, which DVC clears
+    before a stage runs) is written after every epoch and resumed from when its settings match; it is
+    removed at the end. ``model_dir/model.pt`` is the final network (weights plus constructor args in ``extra``).
     """
     model_dir = Path(model_dir)
     n_shapes = rotator.n_models
@@ -204,7 +205,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)
-    checkpoint = model_dir / "checkpoint.pt"
+    checkpoint = resume_path("train_embedding", settings.kind)
     start = 0
     if checkpoint.is_file():
         state = load_checkpoint(checkpoint, map_location=device)
@@ -254,6 +255,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
         metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
     save_checkpoint(model_dir / "model.pt", model, None, settings.epochs,
                     extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
+    checkpoint.unlink(missing_ok=True)
     return model, metrics, errors
 
 

@@ -237,6 +237,7 @@ def write_model(out_dir: Path, model: RegressionNet, spec: RegressorSpec, cfg: C
         "retrieval_slice": list(targets.retrieval_slice) if targets is not None else [0, spec.dim],
         "cad_fingerprint": data.cad_fingerprint, "data": cfg.data.name, "profile": cfg.profile,
         "crop_size": cfg.prepare.crop_size, "crop_margin": cfg.prepare.crop_margin,
+        "precision": cfg.device.precision,
     }
     with atomic_path(out_dir, directory=True) as tmp:
         save_checkpoint(tmp / "model.pt", model, None, cfg.regressor.epochs)

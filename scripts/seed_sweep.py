@@ -1,0 +1,83 @@
+"""Stage II over several seeds: mean +- std of the key comparison (full vs entangled vs noemb).
+
+Reuses the committed pipeline's Stage I products (`data/prepared`, `data/bins`, `data/targets`, i.e.
+the dataset and embedding networks of params.yaml's seed) and retrains and evaluates only the
+regression networks with other seeds, so the spread shown is that of Stage II training (init, batch
+order, augmentation). Seed `params.seed` is read from `metrics/eval/`; other seeds are trained into
+`experiments/seeds/<seed>/`. Writes `reports/seed_sweep.md`.
+
+Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2 --variants full-b32 entangled-b32 noemb-b32`
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from shapepose.atomic import atomic_path
+from shapepose.config import ablation_of, load_params
+from shapepose.data.prepared import load_prepared
+from shapepose.evaluation.inference import load_regressor
+from shapepose.evaluation.protocol import evaluate_variant
+from shapepose.train.regressor import train_regressor
+from shapepose.train.runtime import resolve_dtype, select_device
+
+FIGURES = (("pose", "med_err_deg", "MedErr ↓", 1), ("pose", "acc_pi6", "Acc_π/6 ↑", 3),
+           ("retrieval", "top1", "Top-1 ↑", 3))
+
+
+def run_seed(seed: int, variant: str, root: Path) -> dict:
+    """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json``."""
+    out = root / str(seed) / f"{variant}.json"
+    if out.is_file():
+        return json.loads(out.read_text())
+    cfg = dataclasses.replace(load_params(), seed=seed)
+    ablation_of(cfg, variant)
+    model_dir = root / str(seed) / "models" / variant
+    train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
+                    model_dir, root / str(seed) / "live" / variant)
+    device = select_device()
+    _, metrics = evaluate_variant(load_regressor(model_dir, device), load_prepared("data/prepared"),
+                                  list(cfg.data.categories), cfg.regressor.batch_size,
+                                  resolve_dtype(cfg.device.precision, device), device)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32", "noemb-b32"])
+    parser.add_argument("--root", type=Path, default=Path("experiments/seeds"))
+    args = parser.parse_args()
+    base_seed = load_params().seed
+    results: dict[str, list[dict]] = {}
+    for variant in args.variants:
+        results[variant] = [json.loads((Path("metrics/eval") / f"{variant}.json").read_text())]
+        results[variant] += [run_seed(s, variant, args.root) for s in args.seeds]
+    seeds = [base_seed, *args.seeds]
+    lines = [f"Stage II over seeds {seeds} (Stage I and the dataset from seed {base_seed}); class "
+             "means on the default test set, mean ± std (n = {}).".format(len(seeds)), "",
+             "| Variant | " + " | ".join(f[2] for f in FIGURES) + " | per seed (MedErr / Acc / Top-1) |",
+             "|---|" + "---|" * (len(FIGURES) + 1)]
+    for variant, runs in results.items():
+        cells, per_seed = [], []
+        for group, key, _, digits in FIGURES:
+            vals = np.array([r[group]["mean"][key] for r in runs], dtype=float)
+            cells.append(f"{vals.mean():.{digits}f} ± {vals.std(ddof=1):.{digits}f}")
+        for r in runs:
+            per_seed.append(f"{r['pose']['mean']['med_err_deg']:.1f} / {r['pose']['mean']['acc_pi6']:.3f}"
+                            f" / {r['retrieval']['mean']['top1']:.3f}")
+        lines.append(f"| {variant} | " + " | ".join(cells) + " | " + "; ".join(per_seed) + " |")
+    with atomic_path("reports/seed_sweep.md") as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -76,3 +76,11 @@ def test_embedding_not_trained_is_rejected(tmp_path: Path) -> None:
 def test_missing_data_root_is_rejected(tmp_path: Path) -> None:
     msg = _bad(tmp_path, lambda r: r["data"].update(root=str(tmp_path / "nowhere")))
     assert "data.root" in msg
+
+
+def test_readme_results_are_the_committed_tables() -> None:
+    """README.md's results section is generated from reports/tables/, not edited by hand."""
+    from shapepose.reporting.readme import results_section
+
+    expected = results_section(ROOT / "reports/tables", ROOT)
+    assert expected in (ROOT / "README.md").read_text(), "run `make readme` after dvc repro"

@@ -222,14 +222,11 @@ stages:
       - reports/figures/training_curves.png:
           cache: false
 
+# `dvc plots show` / `dvc plots diff REV`: the error CDFs; the stages' plots add the DVCLive
+# training curves of every variant and network.
 plots:
-  - error_cdf:
+  - metrics/eval/cdf:
       template: linear
       x: error_deg
-      y:
-        metrics/eval/cdf: fraction
-  - regressor_loss:
-      template: linear
-      x: step
-      y:
-        metrics/train/regressor: loss
+      y: fraction
+      title: Rotation error CDF (default test set)

@@ -16,6 +16,7 @@ setup: $(STAMP)
 
 repro: setup
 	$(VENV)/bin/dvc repro
+	$(PY) -m shapepose.reporting.readme README.md reports/tables
 
 test: setup
 	$(VENV)/bin/pytest -q

@@ -214,8 +214,8 @@ def stats_markdown(stats: dict) -> str:
     posed = [(s, o) for s, o in objs if o["azimuth"] is not None]
     lines = ["# SynthPascal statistics", "",
              f"{stats['n_images']} images of {stats['width']}x{stats['height']} px, {stats['n_objects']} objects "
-             f"({sum(1 for _, o in objs if o['category'] == 'person')} of other VOC classes: person); "
-             f"generated in {stats['seconds']:.1f} s.", "",
+             f"({sum(1 for _, o in objs if o['category'] == 'person')} of other VOC classes: person)."
+             " (No timings here: the same seed must give the same file.)", "",
              "## Objects per category and split", "",
              "| category | train | test | test clean | occluded | truncated | difficult |",
              "|---|---:|---:|---:|---:|---:|---:|"]

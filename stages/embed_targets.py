@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from shapepose.config import EMBEDDING_KINDS, ConfigError, load_params
+from shapepose.config import embedding_kind_from_argv, load_params
 from shapepose.data.prepared import ROTATION_COLUMNS
 from shapepose.data.voxels import VolumeRotator
 from shapepose.errors import DataError, stage_main
@@ -43,10 +43,7 @@ def read_instances(path: Path, n_shapes: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main() -> None:
-    if len(sys.argv) != 2 or sys.argv[1] not in EMBEDDING_KINDS:
-        raise ConfigError(f"usage: embed_targets.py KIND with KIND in {EMBEDDING_KINDS}, "
-                          f"got {sys.argv[1:]}")
-    kind = sys.argv[1]
+    kind = embedding_kind_from_argv(sys.argv, "embed_targets.py")
     cfg = load_params()
     device = select_device()
     set_threads(cfg.device.workers)

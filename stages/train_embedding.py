@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shapepose.atomic import atomic_path, write_json
-from shapepose.config import EMBEDDING_KINDS, ConfigError, load_params
+from shapepose.config import embedding_kind_from_argv, load_params
 from shapepose.data.voxels import VolumeRotator
 from shapepose.errors import DataError, stage_main
 from shapepose.train.embedding import EmbeddingSettings, plot_pose_independence, train_embedding
@@ -22,10 +22,7 @@ from shapepose.train.runtime import resolve_dtype, seed_everything, select_devic
 
 
 def main() -> None:
-    if len(sys.argv) != 2 or sys.argv[1] not in EMBEDDING_KINDS:
-        raise ConfigError(f"usage: train_embedding.py KIND with KIND in {EMBEDDING_KINDS}, "
-                          f"got {sys.argv[1:]}")
-    kind = sys.argv[1]
+    kind = embedding_kind_from_argv(sys.argv, "train_embedding.py")
     cfg = load_params()
     e = cfg.embedding
     device = select_device()

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from shapepose.compose import compose_params
-from shapepose.config import ConfigError, from_container, load_params, validate
+from shapepose.config import ConfigError, embedding_kind_from_argv, from_container, load_params, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,3 +84,10 @@ def test_readme_results_are_the_committed_tables() -> None:
 
     expected = results_section(ROOT / "reports/tables", ROOT)
     assert expected in (ROOT / "README.md").read_text(), "run `make readme` after dvc repro"
+
+
+@pytest.mark.parametrize("argv", [["s.py"], ["s.py", "joint"], ["s.py", "entangled", "extra"]])
+def test_stage_i_scripts_reject_a_bad_kind(argv: list[str]) -> None:
+    with pytest.raises(ConfigError, match="usage: s.py KIND"):
+        embedding_kind_from_argv(argv, "s.py")
+    assert embedding_kind_from_argv(["s.py", "disentangled"], "s.py") == "disentangled"

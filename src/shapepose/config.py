@@ -94,6 +94,7 @@ class RegressorConfig:
     val_fraction: float = 0.1
     translation_bins: int = 3
     pretrained_weights: Optional[str] = None
+    embed_weight: float = 1.0
 
 
 @dataclass
@@ -216,6 +217,13 @@ def load_params(path: str | Path = "params.yaml", check_root: bool = False) -> C
 def to_dict(cfg: Config) -> dict[str, Any]:
     """The config as plain Python data (for logging and checkpoints)."""
     return dataclasses.asdict(cfg)
+
+
+def embedding_kind_from_argv(argv: list[str], script: str) -> str:
+    """The one argument of a Stage I stage script, checked to be an embedding kind."""
+    if len(argv) != 2 or argv[1] not in EMBEDDING_KINDS:
+        raise ConfigError(f"usage: {script} KIND with KIND in {EMBEDDING_KINDS}, got {argv[1:]}")
+    return argv[1]
 
 
 def ablation_of(cfg: Config, variant: str) -> Ablation:

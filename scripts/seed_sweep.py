@@ -4,7 +4,8 @@ Reuses the committed pipeline's Stage I products (`data/prepared`, `data/bins`, 
 the dataset and embedding networks of params.yaml's seed) and retrains and evaluates only the
 regression networks with other seeds, so the spread shown is that of Stage II training (init, batch
 order, augmentation). Seed `params.seed` is read from `metrics/eval/`; other seeds are trained into
-`experiments/seeds/<seed>/`. Writes `reports/seed_sweep.md`.
+`experiments/seeds/<seed>/`, whose results are reused while params and data are unchanged (delete
+the folder after a code change). Writes `reports/seed_sweep.md`.
 
 Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2 --variants full-b32 entangled-b32 noemb-b32`
 """
@@ -23,7 +24,7 @@ from shapepose.config import ablation_of, load_params
 from shapepose.data.prepared import load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.train.regressor import train_regressor
+from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.train.runtime import resolve_dtype, select_device
 
 FIGURES = (("pose", "med_err_deg", "MedErr ↓", 1), ("pose", "acc_pi6", "Acc_π/6 ↑", 3),
@@ -31,21 +32,24 @@ FIGURES = (("pose", "med_err_deg", "MedErr ↓", 1), ("pose", "acc_pi6", "Acc_π
 
 
 def run_seed(seed: int, variant: str, root: Path) -> dict:
-    """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json``."""
+    """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json`` and
+    reused only while the training fingerprint (params, data) is unchanged."""
     out = root / str(seed) / f"{variant}.json"
-    if out.is_file():
-        return json.loads(out.read_text())
     cfg = dataclasses.replace(load_params(), seed=seed)
     ablation_of(cfg, variant)
+    data = load_prepared("data/prepared")
+    fp = fingerprint(cfg, variant, data)
+    if out.is_file() and (cached := json.loads(out.read_text())).get("fingerprint") == fp:
+        return cached["metrics"]
     model_dir = root / str(seed) / "models" / variant
     train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
                     model_dir, root / str(seed) / "live" / variant)
     device = select_device()
-    _, metrics = evaluate_variant(load_regressor(model_dir, device), load_prepared("data/prepared"),
+    _, metrics = evaluate_variant(load_regressor(model_dir, device), data,
                                   list(cfg.data.categories), cfg.regressor.batch_size,
                                   resolve_dtype(cfg.device.precision, device), device)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(metrics, indent=2) + "\n")
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps({"fingerprint": fp, "metrics": metrics}, indent=2) + "\n")
     return metrics
 
 

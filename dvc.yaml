@@ -78,7 +78,9 @@ stages:
       deps:
         - stages/train_embedding.py
         - src/shapepose/models/embedding.py
-        - src/shapepose/train
+        - src/shapepose/train/embedding.py
+        - src/shapepose/train/checkpoint.py
+        - src/shapepose/train/runtime.py
         - src/shapepose/losses.py
         - src/shapepose/geometry
         - src/shapepose/data/voxels.py

@@ -51,6 +51,7 @@ regressor:
   val_fraction: 0.1
   translation_bins: 3
   pretrained_weights: null
+  embed_weight: 10.0
   backbone: resnet10
   image_size: 64
   epochs: 15

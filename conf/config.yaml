@@ -43,6 +43,7 @@ regressor:
   val_fraction: 0.1   # held out of the training split for per-epoch validation
   translation_bins: 3 # cubes per axis
   pretrained_weights: null  # a local torchvision state_dict file (ImageNet), or null
+  embed_weight: 1.0   # weight of L_embed (the paper sums the six losses unweighted: 1)
 
 report:
   qualitative_variant: full-b32

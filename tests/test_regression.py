@@ -14,6 +14,7 @@ from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.train.regressor import total_loss
 
 
 def _table() -> pd.DataFrame:
@@ -108,3 +109,10 @@ def test_decoding_perfect_outputs_recovers_pose_and_shape() -> None:
     assert torch.allclose(pred["rotation"], R, atol=1e-4)
     assert torch.allclose(pred["translation"], t, atol=1e-5)
     assert torch.equal(pred["shape"], shapes)
+
+
+def test_embed_weight_scales_only_the_embedding_term() -> None:
+    terms = {"embed": torch.tensor(2.0), "cls": torch.tensor(3.0), "bin_r": torch.tensor(0.5)}
+    assert float(total_loss(terms, 1.0)) == pytest.approx(5.5)
+    assert float(total_loss(terms, 10.0)) == pytest.approx(23.5)
+    assert float(total_loss({**terms, "embed": torch.tensor(0.0)}, 10.0)) == pytest.approx(3.5)

@@ -124,6 +124,11 @@ def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
     return terms
 
 
+def total_loss(terms: dict[str, torch.Tensor], embed_weight: float) -> torch.Tensor:
+    """The training objective: the sum of the terms, ``embed`` weighted (the paper: weight 1)."""
+    return sum(terms.values()) + (embed_weight - 1.0) * terms["embed"]
+
+
 @torch.no_grad()
 def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.ndarray,
              batch_size: int, dtype: torch.dtype | None) -> dict[str, float]:
@@ -197,6 +202,7 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
             epoch_rng = np.random.default_rng([cfg.seed, epoch])
             order = train_rows[epoch_rng.permutation(len(train_rows))]
             sums = dict.fromkeys(LOSS_NAMES, 0.0)
+            objective = 0.0
             tic = time.perf_counter()
             for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
                              leave=False, mininterval=5):
@@ -204,16 +210,17 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
                 with autocast(device, dtype):
                     out = model(batch["images"])
                 terms = compute_losses(out, batch, targets is not None)
-                loss = sum(terms.values())
+                loss = total_loss(terms, rc.embed_weight)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
                 for k, v in terms.items():
                     sums[k] += float(v.detach())
+                objective += float(loss.detach())
             images_per_s = len(train_rows) / (time.perf_counter() - tic)
             for k in LOSS_NAMES:
                 live.log_metric(f"train/{k}", sums[k] / steps_per_epoch)
-            live.log_metric("train/loss", sum(sums.values()) / steps_per_epoch)
+            live.log_metric("train/loss", objective / steps_per_epoch)
             live.log_metric("train/images_per_s", images_per_s)
             if len(val_rows):
                 val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)

@@ -61,7 +61,7 @@ def main() -> None:
 
         def full() -> None:
             x = normalize(cut_crops(cache, cache_boxes, boxes, args.size)).contiguous(
-        memory_format=torch.channels_last)
+                memory_format=torch.channels_last)
             decode(model(x), decoder)
 
         whole = best_of(full)

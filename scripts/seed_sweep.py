@@ -20,24 +20,32 @@ from pathlib import Path
 import numpy as np
 
 from shapepose.atomic import atomic_path
-from shapepose.config import ablation_of, load_params
-from shapepose.data.prepared import load_prepared
+from shapepose.config import Config, ablation_of, load_params
+from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.train.runtime import resolve_dtype, select_device
 
-FIGURES = (("pose", "med_err_deg", "MedErr ↓", 1), ("pose", "acc_pi6", "Acc_π/6 ↑", 3),
-           ("retrieval", "top1", "Top-1 ↑", 3))
+# (path to the class mean in metrics/eval/<variant>.json, column title, digits)
+FIGURES = ((("pose", "mean", "med_err_deg"), "MedErr ↓", 1), (("pose", "mean", "acc_pi6"), "Acc_π/6 ↑", 3),
+           (("retrieval", "mean", "top1"), "Top-1 ↑", 3),
+           (("retrieval", "by_classifier", "mean", "top1"), "Top-1 by classifier ↑", 3))
 
 
-def run_seed(seed: int, variant: str, root: Path) -> dict:
+def figure(metrics: dict, path: tuple[str, ...]) -> float:
+    """The value at ``path`` in a metrics dict."""
+    for key in path:
+        metrics = metrics[key]
+    return float(metrics)
+
+
+def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) -> dict:
     """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json`` and
     reused only while the training fingerprint (params, data) is unchanged."""
     out = root / str(seed) / f"{variant}.json"
-    cfg = dataclasses.replace(load_params(), seed=seed)
+    cfg = dataclasses.replace(base, seed=seed)
     ablation_of(cfg, variant)
-    data = load_prepared("data/prepared")
     fp = fingerprint(cfg, variant, data)
     if out.is_file() and (cached := json.loads(out.read_text())).get("fingerprint") == fp:
         return cached["metrics"]
@@ -59,24 +67,24 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32", "noemb-b32"])
     parser.add_argument("--root", type=Path, default=Path("experiments/seeds"))
     args = parser.parse_args()
-    base_seed = load_params().seed
+    base = load_params()
+    data = load_prepared("data/prepared")
     results: dict[str, list[dict]] = {}
     for variant in args.variants:
         results[variant] = [json.loads((Path("metrics/eval") / f"{variant}.json").read_text())]
-        results[variant] += [run_seed(s, variant, args.root) for s in args.seeds]
-    seeds = [base_seed, *args.seeds]
-    lines = [f"Stage II over seeds {seeds} (Stage I and the dataset from seed {base_seed}); class "
+        results[variant] += [run_seed(base, data, s, variant, args.root) for s in args.seeds]
+    seeds = [base.seed, *args.seeds]
+    lines = [f"Stage II over seeds {seeds} (Stage I and the dataset from seed {base.seed}); class "
              "means on the default test set, mean ± std (n = {}).".format(len(seeds)), "",
-             "| Variant | " + " | ".join(f[2] for f in FIGURES) + " | per seed (MedErr / Acc / Top-1) |",
+             "| Variant | " + " | ".join(f[1] for f in FIGURES) + " | per seed (MedErr / Acc / Top-1) |",
              "|---|" + "---|" * (len(FIGURES) + 1)]
     for variant, runs in results.items():
         cells, per_seed = [], []
-        for group, key, _, digits in FIGURES:
-            vals = np.array([r[group]["mean"][key] for r in runs], dtype=float)
+        for path, _, digits in FIGURES:
+            vals = np.array([figure(r, path) for r in runs])
             cells.append(f"{vals.mean():.{digits}f} ± {vals.std(ddof=1):.{digits}f}")
         for r in runs:
-            per_seed.append(f"{r['pose']['mean']['med_err_deg']:.1f} / {r['pose']['mean']['acc_pi6']:.3f}"
-                            f" / {r['retrieval']['mean']['top1']:.3f}")
+            per_seed.append(" / ".join(f"{figure(r, path):.{digits}f}" for path, _, digits in FIGURES[:3]))
         lines.append(f"| {variant} | " + " | ".join(cells) + " | " + "; ".join(per_seed) + " |")
     with atomic_path("reports/seed_sweep.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")

@@ -5,9 +5,13 @@ stages:
     cmd: python stages/synthesize.py
     deps:
       - stages/synthesize.py
-      - src/shapepose/synth
-      - src/shapepose/geometry
+      - src/shapepose/config.py
       - src/shapepose/categories.py
+      - src/shapepose/atomic.py
+      - src/shapepose/synth
+      - src/shapepose/data/instances.py
+      - src/shapepose/geometry/camera.py
+      - src/shapepose/geometry/rotations.py
     params:
       - seed
       - data.name
@@ -24,9 +28,14 @@ stages:
     cmd: python stages/prepare.py
     deps:
       - stages/prepare.py
+      - src/shapepose/config.py
+      - src/shapepose/categories.py
+      - src/shapepose/atomic.py
       - src/shapepose/data/pascal3d.py
       - src/shapepose/data/crops.py
       - src/shapepose/data/meshes.py
+      - src/shapepose/data/instances.py
+      - src/shapepose/geometry/rotations.py
       - ${data.root}
     params:
       - data
@@ -43,8 +52,12 @@ stages:
     cmd: python stages/voxelize.py
     deps:
       - stages/voxelize.py
+      - src/shapepose/config.py
+      - src/shapepose/categories.py
+      - src/shapepose/atomic.py
       - src/shapepose/data/voxels.py
       - src/shapepose/data/meshes.py
+      - src/shapepose/runtime.py
       - data/prepared/cad
     params:
       - voxelize
@@ -60,6 +73,9 @@ stages:
       cmd: python stages/rotation_bins.py ${item}
       deps:
         - stages/rotation_bins.py
+        - src/shapepose/config.py
+        - src/shapepose/categories.py
+        - src/shapepose/atomic.py
         - src/shapepose/geometry/so3_grid.py
         - src/shapepose/geometry/rotations.py
       params:
@@ -77,12 +93,19 @@ stages:
       cmd: python stages/train_embedding.py ${item}
       deps:
         - stages/train_embedding.py
+        - src/shapepose/config.py
+        - src/shapepose/categories.py
+        - src/shapepose/atomic.py
         - src/shapepose/models/embedding.py
         - src/shapepose/train/embedding.py
-        - src/shapepose/train/checkpoint.py
-        - src/shapepose/train/runtime.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/checkpoint.py
+        - src/shapepose/runtime.py
         - src/shapepose/losses.py
-        - src/shapepose/geometry
+        - src/shapepose/geometry/bins.py
+        - src/shapepose/geometry/pose_error.py
+        - src/shapepose/geometry/rotations.py
+        - src/shapepose/geometry/so3_grid.py
         - src/shapepose/data/voxels.py
         - data/voxels
         - data/bins/so3_${embedding.bins}.npy
@@ -109,10 +132,22 @@ stages:
       cmd: python stages/embed_targets.py ${item}
       deps:
         - stages/embed_targets.py
+        - src/shapepose/config.py
+        - src/shapepose/categories.py
+        - src/shapepose/atomic.py
         - src/shapepose/models/embedding.py
         - src/shapepose/train/embedding.py
-        - src/shapepose/data/prepared.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/checkpoint.py
+        - src/shapepose/runtime.py
+        - src/shapepose/losses.py
+        - src/shapepose/geometry/bins.py
+        - src/shapepose/geometry/pose_error.py
+        - src/shapepose/geometry/rotations.py
+        - src/shapepose/geometry/so3_grid.py
         - src/shapepose/data/voxels.py
+        - src/shapepose/data/instances.py
+        - src/shapepose/data/targets.py
         - models/embedding/${item}
         - data/voxels
         - data/prepared/instances.parquet
@@ -122,19 +157,26 @@ stages:
         - data/targets/${item}
 
   train_regressor:
-    foreach: ${ablations}
+    foreach: ${variants}
     do:
       cmd: python stages/train_regressor.py ${key}
       deps:
         - stages/train_regressor.py
-        - src/shapepose/models
-        - src/shapepose/train
+        - src/shapepose/config.py
+        - src/shapepose/categories.py
+        - src/shapepose/atomic.py
+        - src/shapepose/models/regression.py
+        - src/shapepose/train/regressor.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/checkpoint.py
+        - src/shapepose/runtime.py
         - src/shapepose/losses.py
+        - src/shapepose/decoding.py
         - src/shapepose/geometry
         - src/shapepose/data/augment.py
+        - src/shapepose/data/instances.py
         - src/shapepose/data/prepared.py
-        - src/shapepose/evaluation/inference.py
-        - src/shapepose/evaluation/retrieval.py
+        - src/shapepose/data/targets.py
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
         - data/prepared/cad
@@ -142,7 +184,7 @@ stages:
         - data/targets
       params:
         - seed
-        - ablations.${key}
+        - variants.${key}
         - regressor
         - prepare
         - embedding.dim
@@ -156,22 +198,29 @@ stages:
             cache: false
 
   evaluate:
-    foreach: ${ablations}
+    foreach: ${variants}
     do:
       cmd: python stages/evaluate.py ${key}
       deps:
         - stages/evaluate.py
+        - src/shapepose/config.py
+        - src/shapepose/categories.py
+        - src/shapepose/atomic.py
         - src/shapepose/evaluation
-        - src/shapepose/models
+        - src/shapepose/models/regression.py
+        - src/shapepose/checkpoint.py
+        - src/shapepose/runtime.py
+        - src/shapepose/decoding.py
         - src/shapepose/geometry
         - src/shapepose/data/augment.py
+        - src/shapepose/data/instances.py
         - src/shapepose/data/prepared.py
         - models/regressor/${key}
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
         - data/prepared/cad
       params:
-        - ablations.${key}
+        - variants.${key}
         - data.categories
         - data.name
         - regressor.batch_size
@@ -191,10 +240,19 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
-      - src/shapepose/reporting
+      - src/shapepose/config.py
+      - src/shapepose/categories.py
+      - src/shapepose/atomic.py
+      - src/shapepose/reporting/figures.py
+      - src/shapepose/reporting/published.py
+      - src/shapepose/reporting/tables.py
       - src/shapepose/synth/render.py
       - src/shapepose/data/meshes.py
-      - src/shapepose/categories.py
+      - src/shapepose/data/instances.py
+      - src/shapepose/data/targets.py
+      - src/shapepose/geometry/camera.py
+      - src/shapepose/geometry/pose_error.py
+      - src/shapepose/geometry/rotations.py
       - ${data.root}
       - metrics/eval
       - metrics/embedding
@@ -204,7 +262,7 @@ stages:
       - data/targets
       - data/prepared
     params:
-      - ablations
+      - variants
       - report
       - data.name
       - data.root

@@ -22,7 +22,7 @@ embedding:
   samples_per_epoch: 5000
   batch_size: 64
   eval_samples: 2000
-ablations:
+variants:
   noemb-b1:
     embedding: none
     bins: 1

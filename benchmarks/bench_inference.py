@@ -16,12 +16,11 @@ import numpy as np
 import torch
 
 from shapepose.data.augment import cut_crops, normalize
-from shapepose.evaluation.inference import Decoder, decode
-from shapepose.evaluation.retrieval import nearest_shapes
+from shapepose.decoding import Decoder, decode, nearest_shapes
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.train.runtime import autocast, set_threads
+from shapepose.runtime import autocast, set_threads
 
 
 def best_of(fn, repeats: int = 5) -> float:

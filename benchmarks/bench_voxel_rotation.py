@@ -23,7 +23,7 @@ from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
 from shapepose.synth.cad import build_database
-from shapepose.train.runtime import autocast
+from shapepose.runtime import autocast
 
 
 def grid_sample_rotate(grids: torch.Tensor, ids: torch.Tensor, R: torch.Tensor,

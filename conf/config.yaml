@@ -17,16 +17,17 @@ bins:
 voxelize:
   resolution: 32
 
-# The embedding networks of Stage I (one `train_embedding@<kind>` stage each).
+# The embedding networks of Stage I (one `train_embedding@<embedding>` stage each): the embeddings
+# a variant below may use.
 embedding:
   kinds: [disentangled, entangled]
   dim: 1024           # disentangled: 512 shape + 512 pose; entangled: one 1024 vector
   bins: 32
   lr: 1.0e-4
 
-# The Stage II ablation table: one `train_regressor@<variant>` and `evaluate@<variant>` per row.
-# embedding: none (no embedding loss) | entangled | disentangled.
-ablations:
+# The Stage II variants (the rows of the paper's ablation study): one `train_regressor@<variant>` and
+# `evaluate@<variant>` per row. embedding: none (no embedding loss) | entangled | disentangled.
+variants:
   noemb-b1: {embedding: none, bins: 1}
   noemb-b8: {embedding: none, bins: 8}
   noemb-b32: {embedding: none, bins: 32}

@@ -1,7 +1,7 @@
 """Retrieval with a perfect Stage II, how far the trained Stage II is from it, and the error tails.
 
-1. Oracle: for each embedding kind, the Stage I target of every default-set test object (its
-   ground-truth CAD voxels at its ground-truth pose, `data/targets/<kind>/targets.npy`) is matched
+1. Oracle: for each embedding, the Stage I target of every default-set test object (its
+   ground-truth CAD voxels at its ground-truth pose, `data/targets/<embedding>/targets.npy`) is matched
    to the canonical-pose shape database by L2 over the retrieval slice. This is the ceiling that
    Stage II's regression can reach, and it isolates what disentangling buys from how well the
    images are regressed.
@@ -24,16 +24,16 @@ import torch
 
 from shapepose.config import load_params
 from shapepose.data.augment import cut_crops, normalize, object_boxes
+from shapepose.data.instances import default_mask
 from shapepose.data.prepared import Prepared, load_prepared
+from shapepose.decoding import nearest_shapes
 from shapepose.evaluation.inference import TrainedRegressor, load_regressor
-from shapepose.evaluation.retrieval import nearest_shapes
-from shapepose.train.runtime import autocast, resolve_dtype, select_device, set_threads
+from shapepose.runtime import autocast, resolve_dtype, select_device, set_threads
 
 
 def default_test(table: pd.DataFrame) -> np.ndarray:
     """Mask of the default test set: test split, not truncated, occluded or difficult."""
-    return ((table["split"] == "test") & ~(table["truncated"] | table["occluded"]
-                                           | table["difficult"])).to_numpy()
+    return (table["split"] == "test").to_numpy() & default_mask(table)
 
 
 @torch.no_grad()
@@ -62,19 +62,19 @@ def main() -> None:
     truth = data.table["shape_id"].to_numpy()
     splits = {"train": np.flatnonzero((data.table["split"] == "train").to_numpy()),
               "test": np.flatnonzero(default_test(data.table))}
-    for kind_dir in sorted(Path("data/targets").iterdir()):
-        meta = json.loads((kind_dir / "meta.json").read_text())
+    for embedding_dir in sorted(Path("data/targets").iterdir()):
+        meta = json.loads((embedding_dir / "meta.json").read_text())
         a, b = meta["retrieval_slice"]
-        targets = np.load(kind_dir / "targets.npy")[:, a:b]
-        db = np.load(kind_dir / "shape_db.npy")[:, a:b]
+        targets = np.load(embedding_dir / "targets.npy")[:, a:b]
+        db = np.load(embedding_dir / "shape_db.npy")[:, a:b]
         rows = splits["test"]
         idx, _ = nearest_shapes(torch.from_numpy(targets[rows]), torch.from_numpy(db), 1)
         top1 = float((idx[:, 0].numpy() == truth[rows]).mean())
         pair = np.abs(db[:, None] - db[None]).mean(-1) + np.diag(np.full(len(db), np.inf))
-        print(f"{meta['kind']}: oracle Top-1 {top1:.3f} over {len(rows)} default-set test objects; "
+        print(f"{meta['embedding']}: oracle Top-1 {top1:.3f} over {len(rows)} default-set test objects; "
               f"median L1 from a database model to its nearest neighbour {np.median(pair.min(1)):.2f}")
-        for variant, ablation in cfg.ablations.items():
-            if ablation.embedding != meta["kind"]:
+        for variant, row in cfg.variants.items():
+            if row.embedding != meta["embedding"]:
                 continue
             trained = load_regressor(Path("models/regressor") / variant, device)
             for split, rows in splits.items():
@@ -83,7 +83,7 @@ def main() -> None:
                 print(f"  {variant} {split}: L1 to the targets {np.abs(pred - targets[rows]).mean():.2f}"
                       f", nearest-embedding Top-1 {(idx[:, 0].numpy() == truth[rows]).mean():.3f}"
                       f" ({len(rows)} objects)")
-    for variant in cfg.ablations:
+    for variant in cfg.variants:
         pred = pd.read_parquet(Path("data/eval") / variant / "predictions.parquet")
         err = pred.loc[pred["in_default"], "rot_err_deg"].to_numpy()
         print(f"{variant}: {np.mean(err < 30):.1%} of default-set objects under 30°, "

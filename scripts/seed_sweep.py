@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from shapepose.atomic import atomic_path
-from shapepose.config import Config, ablation_of, load_params
+from shapepose.config import Config, load_params, variant_of
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.train.regressor import fingerprint, train_regressor
-from shapepose.train.runtime import resolve_dtype, select_device
+from shapepose.runtime import resolve_dtype, select_device
 
 # (path to the class mean in metrics/eval/<variant>.json, column title, digits)
 FIGURES = ((("pose", "mean", "med_err_deg"), "MedErr ↓", 1), (("pose", "mean", "acc_pi6"), "Acc_π/6 ↑", 3),
@@ -45,7 +45,7 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
     reused only while the training fingerprint (params, data) is unchanged."""
     out = root / str(seed) / f"{variant}.json"
     cfg = dataclasses.replace(base, seed=seed)
-    ablation_of(cfg, variant)
+    variant_of(cfg, variant)
     fp = fingerprint(cfg, variant, data)
     if out.is_file() and (cached := json.loads(out.read_text())).get("fingerprint") == fp:
         return cached["metrics"]

@@ -1,12 +1,15 @@
 """`dvc repro` with per-stage wall times: runs it, timestamps its output, writes a Markdown table.
 
 `python scripts/timed_repro.py [--log repro.log] [--out reports/stage_times.md] [-- DVC ARGS]`, or
-`--from-log FILE` to tabulate a log written earlier by this script.
+`--from-log FILE` to tabulate a log written earlier by this script. The training throughput column
+comes from the timing log the training stages write (``logs/timing/``, git-ignored: timings are kept
+out of the metrics and plots DVC compares, so that an identical rerun changes none of them).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -48,14 +51,30 @@ def stage_times(log: Path) -> list[tuple[str, float]]:
     return [(name, marks[i + 1][1] - t) for i, (name, t) in enumerate(marks[:-1]) if name]
 
 
-def table(times: list[tuple[str, float]]) -> str:
-    """Markdown: per-stage seconds, grouped by stage family, and the total."""
+THROUGHPUT_UNITS = {"images_per_s": "images/s", "samples_per_s": "volumes/s"}
+
+
+def throughput(timing_root: Path = Path("logs/timing")) -> dict[str, str]:
+    """Per stage family, the range of per-epoch training throughput in the timing log."""
+    ranges: dict[str, str] = {}
+    for stage_dir in sorted(p for p in timing_root.glob("*") if p.is_dir()):
+        for key, unit in THROUGHPUT_UNITS.items():
+            values = [v for path in sorted(stage_dir.glob("*.json"))
+                      for v in json.loads(path.read_text()).get(key, [])]
+            if values:
+                ranges[stage_dir.name] = f"{min(values):.0f} to {max(values):.0f} {unit}"
+    return ranges
+
+
+def table(times: list[tuple[str, float]], speeds: dict[str, str]) -> str:
+    """Markdown: per-stage seconds, grouped by stage family, the training throughput and the total."""
     families: dict[str, list[float]] = {}
     for name, sec in times:
         families.setdefault(name.split("@")[0], []).append(sec)
-    rows = ["| stage | runs | wall time (s) |", "|---|---|---|"]
-    rows += [f"| `{fam}` | {len(v)} | {sum(v):.0f} |" for fam, v in families.items()]
-    rows.append(f"| **total** | {len(times)} | **{sum(s for _, s in times):.0f}** |")
+    rows = ["| stage | runs | wall time (s) | training throughput |", "|---|---|---|---|"]
+    rows += [f"| `{fam}` | {len(v)} | {sum(v):.0f} | {speeds.get(fam, '')} |"
+             for fam, v in families.items()]
+    rows.append(f"| **total** | {len(times)} | **{sum(s for _, s in times):.0f}** | |")
     return "\n".join(rows) + "\n"
 
 
@@ -68,7 +87,7 @@ def main() -> None:
     log = args.from_log or args.log
     if not args.from_log:
         run([a for a in dvc_args if a != "--"], log)
-    text = table(stage_times(log))
+    text = table(stage_times(log), throughput())
     args.out.write_text(text)
     print(text)
 

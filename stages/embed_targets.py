@@ -1,7 +1,8 @@
-"""Stage ``embed_targets@KIND``: the Stage II regression targets from the Stage I network.
+"""Stage ``embed_targets@EMBEDDING``: the Stage II regression targets from the Stage I network.
 
-Reads ``models/embedding/KIND/model.pt``, ``data/voxels/samples.npz`` and
-``data/prepared/instances.parquet`` (``shape_id``, ``r00``..``r22``). Writes ``data/targets/KIND/``:
+Reads ``models/embedding/EMBEDDING/model.pt``, ``data/voxels/samples.npz`` and
+``data/prepared/instances.parquet`` (``shape_id``, ``r00``..``r22``). Writes
+``data/targets/EMBEDDING/``:
 ``targets.npy`` (N_inst, dim) float32 row-aligned with the table (the GT CAD model rotated by the GT
 rotation), ``shape_db.npy`` (n_shapes, dim) float32 (canonical pose) and ``meta.json``.
 """
@@ -14,12 +15,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from shapepose.config import embedding_kind_from_argv, load_params
-from shapepose.data.prepared import ROTATION_COLUMNS
+from shapepose.config import embedding_from_argv, load_params
+from shapepose.data.instances import ROTATION_COLUMNS
+from shapepose.data.targets import write_targets
 from shapepose.data.voxels import VolumeRotator
 from shapepose.errors import DataError, stage_main
-from shapepose.train.embedding import embed_targets, load_embedding_net, write_targets
-from shapepose.train.runtime import select_device, set_threads
+from shapepose.runtime import select_device, set_threads
+from shapepose.train.embedding import embed_targets, load_embedding_net
 
 TABLE = Path("data/prepared/instances.parquet")
 
@@ -43,21 +45,22 @@ def read_instances(path: Path, n_shapes: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main() -> None:
-    kind = embedding_kind_from_argv(sys.argv, "embed_targets.py")
+    embedding = embedding_from_argv(sys.argv, "embed_targets.py")
     cfg = load_params()
     device = select_device()
     set_threads(cfg.device.workers)
-    model = load_embedding_net(f"models/embedding/{kind}/model.pt", device)
+    model = load_embedding_net(f"models/embedding/{embedding}/model.pt", device)
     rotator = VolumeRotator.load("data/voxels/samples.npz", device)
-    if rotator.n_models != model.n_shapes:
-        raise DataError(f"data/voxels/samples.npz: {rotator.n_models} models; expected "
-                        f"{model.n_shapes} as in models/embedding/{kind}/model.pt (re-run training)")
-    ids, R = read_instances(TABLE, rotator.n_models)
+    if rotator.n_shapes != model.n_shapes:
+        raise DataError(f"data/voxels/samples.npz: {rotator.n_shapes} models; expected "
+                        f"{model.n_shapes} as in models/embedding/{embedding}/model.pt "
+                        "(re-run training)")
+    ids, R = read_instances(TABLE, rotator.n_shapes)
     targets, shape_db = embed_targets(model, rotator, ids, R, device)
-    half = model.dim // 2 if kind == "disentangled" else model.dim
-    write_targets(f"data/targets/{kind}", kind, targets, shape_db, (0, half))
+    half = model.dim // 2 if embedding == "disentangled" else model.dim
+    write_targets(f"data/targets/{embedding}", embedding, targets, shape_db, (0, half))
     print(f"embed_targets: {len(targets)} instances and {len(shape_db)} models embedded "
-          f"({model.dim}-d, retrieval slice [0, {half}]); wrote data/targets/{kind}")
+          f"({model.dim}-d, retrieval slice [0, {half}]); wrote data/targets/{embedding}")
 
 
 if __name__ == "__main__":

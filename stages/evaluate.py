@@ -6,21 +6,21 @@ import argparse
 from pathlib import Path
 
 from shapepose.atomic import atomic_path, write_json
-from shapepose.config import ablation_of, load_params
+from shapepose.config import load_params, variant_of
 from shapepose.data.prepared import load_prepared
 from shapepose.errors import stage_main
 from shapepose.evaluation.inference import load_regressor
-from shapepose.evaluation.metrics import error_cdf
 from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.train.runtime import resolve_dtype, select_device, set_threads
+from shapepose.geometry.pose_error import error_cdf
+from shapepose.runtime import resolve_dtype, select_device, set_threads
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("variant", help="a key of `ablations` in params.yaml")
+    parser.add_argument("variant", help="a key of `variants` in params.yaml")
     args = parser.parse_args()
     cfg = load_params()
-    ablation = ablation_of(cfg, args.variant)
+    row = variant_of(cfg, args.variant)
     set_threads(cfg.device.workers)
     device = select_device()
     trained = load_regressor(Path("models/regressor") / args.variant, device)
@@ -28,9 +28,9 @@ def main() -> None:
     pred, metrics = evaluate_variant(trained, data, list(cfg.data.categories),
                                      cfg.regressor.batch_size,
                                      resolve_dtype(cfg.device.precision, device), device)
-    summary = {"variant": args.variant, "embedding": ablation.embedding, "bins": ablation.bins,
+    summary = {"variant": args.variant, "embedding": row.embedding, "bins": row.bins,
                "dataset": cfg.data.name, **metrics}
-    summary["retrieval"] = {"method": "classifier" if ablation.embedding == "none" else "embedding",
+    summary["retrieval"] = {"method": "classifier" if row.embedding == "none" else "embedding",
                             **summary["retrieval"]}
     with atomic_path(Path("data/eval") / args.variant, directory=True) as tmp:
         pred.to_parquet(tmp / "predictions.parquet", index=False)

@@ -10,10 +10,10 @@ from shapepose.reporting.tables import build_tables, write_tables
 
 def main() -> None:
     cfg = load_params()
-    tables = build_tables(cfg.ablations, "metrics", cfg.data.name)
+    tables = build_tables(cfg.variants, "metrics", cfg.data.name)
     write_tables(tables, "reports/tables")
     print(f"wrote {len(tables)} tables (md, tex, csv) to reports/tables/")
-    paths = write_figures(cfg.ablations, cfg.report.qualitative_variant, cfg.data.root,
+    paths = write_figures(cfg.variants, cfg.report.qualitative_variant, cfg.data.root,
                           "reports/figures", "metrics", "data")
     print(f"wrote {len(paths)} figures: {', '.join(str(p) for p in paths)}")
 

@@ -8,12 +8,10 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
-from shapepose.atomic import atomic_path, write_json
-from shapepose.config import ConfigError, load_params
-from shapepose.errors import stage_main
-from shapepose.geometry.so3_grid import rotation_bins, spacing_stats
+from shapepose.atomic import write_json
+from shapepose.config import load_params
+from shapepose.errors import ConfigError, stage_main
+from shapepose.geometry.so3_grid import rotation_bins, spacing_stats, write_bins
 
 
 def main() -> None:
@@ -26,13 +24,12 @@ def main() -> None:
     except ValueError as exc:
         raise ConfigError(f"params.yaml 'bins.sizes': {exc}") from None
     stats = spacing_stats(bins, seed=cfg.seed)
-    with atomic_path(f"data/bins/so3_{n}.npy") as tmp, open(tmp, "wb") as fh:
-        np.save(fh, bins)
+    path = write_bins("data/bins", bins)
     write_json(f"metrics/bins/{n}.json", {"method": cfg.bins.method, **stats})
     spacing = stats["nn_spacing_deg"]["mean"]
     spacing_text = "none (one bin)" if spacing is None else f"{spacing:.1f} deg"
     print(f"rotation_bins: {n} {cfg.bins.method} bins, mean nearest-neighbour spacing {spacing_text}; "
-          f"wrote data/bins/so3_{n}.npy and metrics/bins/{n}.json")
+          f"wrote {path} and metrics/bins/{n}.json")
 
 
 if __name__ == "__main__":

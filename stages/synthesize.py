@@ -43,7 +43,7 @@ def main() -> None:
     _write_text(STATS, stats_markdown(stats) + "\n")
     counts = flag_counts(stats)
     print(f"synthesize: wrote {stats['n_images']} images, {counts['posed']} posed objects "
-          f"({counts['clean']} clean, {counts['occluded']} occluded, {counts['truncated']} truncated, "
+          f"({counts['default']} in the default set, {counts['occluded']} occluded, {counts['truncated']} truncated, "
           f"{counts['difficult']} difficult) and {counts['other_class']} other-class objects to {OUT}/ "
           f"in {stats['seconds']:.1f} s")
 

@@ -1,21 +1,21 @@
-"""DVC stage `train_regressor@<variant>`: Stage II regression network of one ablation variant."""
+"""DVC stage `train_regressor@<variant>`: the Stage II regression network of one variant."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from shapepose.config import ablation_of, load_params
+from shapepose.config import load_params, variant_of
 from shapepose.errors import stage_main
 from shapepose.train.regressor import train_regressor
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("variant", help="a key of `ablations` in params.yaml")
+    parser.add_argument("variant", help="a key of `variants` in params.yaml")
     args = parser.parse_args()
     cfg = load_params()
-    ablation_of(cfg, args.variant)
+    variant_of(cfg, args.variant)
     val = train_regressor(cfg, args.variant, prepared_dir=Path("data/prepared"),
                           bins_dir=Path("data/bins"), targets_root=Path("data/targets"),
                           out_dir=Path("models/regressor") / args.variant,

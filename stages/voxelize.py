@@ -12,7 +12,7 @@ from shapepose.config import load_params
 from shapepose.data.meshes import read_cad_models
 from shapepose.data.voxels import plot_voxels, voxelize_models, write_voxel_store
 from shapepose.errors import stage_main
-from shapepose.train.runtime import set_threads
+from shapepose.runtime import set_threads
 
 
 def main() -> None:

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
+from omegaconf import MISSING
 
 from shapepose.compose import compose_params
-from shapepose.config import ConfigError, embedding_kind_from_argv, from_container, load_params, validate
+from shapepose.config import Config, embedding_from_argv, from_container, load_params, validate
+from shapepose.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,6 +28,54 @@ def test_every_profile_composes_and_validates(profile: str) -> None:
     cfg = from_container(compose_params([f"profile={profile}"], conf_dir=ROOT / "conf"))
     validate(cfg)
     assert cfg.profile == profile
+
+
+def _schema_defaults(cls: type, prefix: str = "") -> dict[str, Any]:
+    """Every leaf key of a schema dataclass and its default (MISSING when it has none); the rows
+    of ``variants`` are checked against the ``Variant`` dataclass."""
+    hints = typing.get_type_hints(cls)
+    leaves: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            leaves.update(_schema_defaults(kind, f"{prefix}{f.name}."))
+        elif typing.get_origin(kind) is dict and dataclasses.is_dataclass(typing.get_args(kind)[1]):
+            leaves[f"{prefix}{f.name}"] = f.default
+            leaves.update(_schema_defaults(typing.get_args(kind)[1], f"{prefix}{f.name}.*."))
+        else:
+            leaves[f"{prefix}{f.name}"] = f.default
+    return leaves
+
+
+def _composed_leaves(raw: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    leaves: dict[str, Any] = {}
+    for key, value in raw.items():
+        name = f"{prefix}{key}"
+        if name == "variants":
+            leaves[name] = value
+            for row in value.values():
+                leaves.update(_composed_leaves(row, "variants.*."))
+        elif isinstance(value, dict):
+            leaves.update(_composed_leaves(value, f"{name}."))
+        else:
+            leaves[name] = value
+    return leaves
+
+
+@pytest.mark.parametrize("overrides", [[], ["profile=smoke"], ["profile=paper"], ["data=pascal3d"]])
+def test_schema_and_conf_agree_on_keys_and_conf_alone_holds_defaults(overrides: list[str]) -> None:
+    """conf/ is the one source of truth: the schema types exactly the keys conf/ composes to, and
+    any default it carries equals conf/'s value (today it carries none)."""
+    schema = _schema_defaults(Config)
+    composed = _composed_leaves(compose_params(overrides, conf_dir=ROOT / "conf"))
+    assert sorted(schema) == sorted(composed)
+    for key, default in schema.items():
+        assert default is MISSING or default == composed[key], (key, default, composed[key])
+
+
+def test_a_missing_key_is_named(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["regressor"].pop("lr"))
+    assert "regressor.lr" in msg and "missing mandatory value" in msg
 
 
 def test_pascal3d_requires_a_root() -> None:
@@ -52,25 +105,25 @@ def test_wrong_type_is_named(tmp_path: Path) -> None:
 
 
 def test_nonpositive_bins_are_rejected(tmp_path: Path) -> None:
-    msg = _bad(tmp_path, lambda r: r["ablations"]["full-b32"].update(bins=0))
-    assert "ablations.full-b32.bins" in msg
+    msg = _bad(tmp_path, lambda r: r["variants"]["full-b32"].update(bins=0))
+    assert "variants.full-b32.bins" in msg
 
 
 def test_bins_not_generated_are_rejected(tmp_path: Path) -> None:
-    msg = _bad(tmp_path, lambda r: r["ablations"]["full-b32"].update(bins=64))
+    msg = _bad(tmp_path, lambda r: r["variants"]["full-b32"].update(bins=64))
     assert "bins.sizes" in msg
 
 
-def test_unknown_variant_kind_is_rejected(tmp_path: Path) -> None:
-    msg = _bad(tmp_path, lambda r: r["ablations"].update({"x-b32": {"embedding": "joint", "bins": 32}}))
-    assert "ablations.x-b32.embedding" in msg
+def test_unknown_variant_embedding_is_rejected(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["variants"].update({"x-b32": {"embedding": "joint", "bins": 32}}))
+    assert "variants.x-b32.embedding" in msg
 
 
 def test_embedding_not_trained_is_rejected(tmp_path: Path) -> None:
     def mutate(r):
         r["embedding"]["kinds"] = ["disentangled"]
     msg = _bad(tmp_path, mutate)
-    assert "ablations.entangled-b32.embedding" in msg
+    assert "variants.entangled-b32.embedding" in msg
 
 
 def test_missing_data_root_is_rejected(tmp_path: Path) -> None:
@@ -87,7 +140,7 @@ def test_readme_results_are_the_committed_tables() -> None:
 
 
 @pytest.mark.parametrize("argv", [["s.py"], ["s.py", "joint"], ["s.py", "entangled", "extra"]])
-def test_stage_i_scripts_reject_a_bad_kind(argv: list[str]) -> None:
-    with pytest.raises(ConfigError, match="usage: s.py KIND"):
-        embedding_kind_from_argv(argv, "s.py")
-    assert embedding_kind_from_argv(["s.py", "disentangled"], "s.py") == "disentangled"
+def test_stage_i_scripts_reject_a_bad_embedding(argv: list[str]) -> None:
+    with pytest.raises(ConfigError, match="usage: s.py EMBEDDING"):
+        embedding_from_argv(argv, "s.py")
+    assert embedding_from_argv(["s.py", "disentangled"], "s.py") == "disentangled"

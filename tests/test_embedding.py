@@ -16,7 +16,7 @@ import yaml
 
 from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
-from shapepose.data.prepared import ROTATION_COLUMNS
+from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.models.embedding import EmbeddingNet
@@ -24,10 +24,10 @@ from shapepose.models.embedding import EmbeddingNet
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("kind,head_in", [("disentangled", 32), ("entangled", 64)])
-def test_output_shapes_and_split(kind: str, head_in: int) -> None:
+@pytest.mark.parametrize("embedding,head_in", [("disentangled", 32), ("entangled", 64)])
+def test_output_shapes_and_split(embedding: str, head_in: int) -> None:
     torch.manual_seed(0)
-    net = EmbeddingNet(kind, n_shapes=5, n_bins=8, dim=64).eval()
+    net = EmbeddingNet(embedding, n_shapes=5, n_bins=8, dim=64).eval()
     vol = (torch.rand(3, 1, 32, 32, 32) > 0.8).float()
     out = net(vol)
     assert out["embedding"].shape == (3, 64)
@@ -36,7 +36,7 @@ def test_output_shapes_and_split(kind: str, head_in: int) -> None:
     emb = out["embedding"]
     assert net.shape_vector(emb).shape == (3, head_in) and net.pose_vector(emb).shape == (3, head_in)
     assert torch.equal(net.embed(vol), emb)
-    if kind == "disentangled":
+    if embedding == "disentangled":
         assert torch.equal(torch.cat([net.shape_vector(emb), net.pose_vector(emb)], 1), emb)
         # the shape head reads only the shape half, the pose head only the pose half
         changed = emb.clone()
@@ -104,8 +104,8 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             _run_stage("train_embedding.py", "disentangled")
             runs[name] = root
         _run_stage("train_embedding.py", "entangled")
-        for kind in ("disentangled", "entangled"):
-            _run_stage("embed_targets.py", kind)
+        for embedding in ("disentangled", "entangled"):
+            _run_stage("embed_targets.py", embedding)
     finally:
         mp.undo()
     return runs
@@ -131,12 +131,13 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
         assert key in a
     assert 0 <= a["shape_acc_rotated"] <= 1 and 0 <= a["pose_med_err_deg"] <= 180
     root = trained["b"]
-    for kind in ("disentangled", "entangled"):
-        state = torch.load(root / f"models/embedding/{kind}/model.pt", weights_only=True)
-        assert state["extra"]["constructor"] == {"kind": kind, "n_shapes": 4, "n_bins": 8, "dim": 64}
-        assert not (root / f"checkpoints/train_embedding/{kind}.pt").exists()  # removed when done
-        assert (root / f"reports/figures/pose_independence_{kind}.png").is_file()
-        assert (root / f"metrics/train/embedding/{kind}/metrics.json").is_file()
+    for embedding in ("disentangled", "entangled"):
+        state = torch.load(root / f"models/embedding/{embedding}/model.pt", weights_only=True)
+        assert state["extra"]["constructor"] == {"embedding": embedding, "n_shapes": 4, "n_bins": 8,
+                                                 "dim": 64}
+        assert not (root / f"checkpoints/train_embedding/{embedding}.pt").exists()  # removed
+        assert (root / f"reports/figures/pose_independence_{embedding}.png").is_file()
+        assert (root / f"metrics/train/embedding/{embedding}/metrics.json").is_file()
     wa = torch.load(trained["a"] / "models/embedding/disentangled/model.pt", weights_only=True)
     wb = torch.load(root / "models/embedding/disentangled/model.pt", weights_only=True)
     assert all(torch.equal(wa["model"][k], wb["model"][k]) for k in wa["model"])
@@ -148,13 +149,13 @@ def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path
 
     root = trained["b"]
     table = pd.read_parquet(root / "data/prepared/instances.parquet")
-    for kind, half in (("disentangled", 32), ("entangled", 64)):
-        out = root / "data/targets" / kind
+    for embedding, half in (("disentangled", 32), ("entangled", 64)):
+        out = root / "data/targets" / embedding
         targets, db = np.load(out / "targets.npy"), np.load(out / "shape_db.npy")
         meta = json.loads((out / "meta.json").read_text())
         assert targets.shape == (10, 64) and targets.dtype == np.float32 and db.shape == (4, 64)
-        assert meta["kind"] == kind and meta["dim"] == 64 and meta["retrieval_slice"] == [0, half]
-        net = load_embedding_net(root / f"models/embedding/{kind}/model.pt", torch.device("cpu"))
+        assert meta["embedding"] == embedding and meta["dim"] == 64 and meta["retrieval_slice"] == [0, half]
+        net = load_embedding_net(root / f"models/embedding/{embedding}/model.pt", torch.device("cpu"))
         rotator = VolumeRotator.load(root / "data/voxels/samples.npz")
         row = 7
         R = torch.as_tensor(table[ROTATION_COLUMNS].to_numpy(np.float32)[row].reshape(1, 3, 3),
@@ -166,7 +167,7 @@ def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path
         np.testing.assert_allclose(db[1], canonical[0].numpy(), rtol=1e-4, atol=1e-5)
 
 
-def test_bad_kind_exits_with_a_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+def test_bad_embedding_exits_with_a_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                        capsys: pytest.CaptureFixture) -> None:
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exc:

@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 import trimesh
 
+from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
@@ -20,7 +21,7 @@ from shapepose.reporting.figures import (DPI, FIGURE_NAMES, crop_window, error_c
                                          pick_qualitative, pick_retrieval_failures,
                                          read_dvclive_logs, read_predictions, save_figure,
                                          training_curves_figure)
-from test_tables import ABLATIONS, write_metrics
+from test_tables import VARIANTS, write_metrics
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 160, 120
@@ -120,7 +121,8 @@ def test_error_cdf_figure_is_byte_identical(tmp_path):
 
 @pytest.fixture(scope="module")
 def renderer():
-    render = pytest.importorskip("shapepose.synth.render")
+    from shapepose.synth import render
+
     try:
         render.gl_context()
     except Exception as exc:  # no EGL on this machine: the overlays cannot be drawn
@@ -209,7 +211,7 @@ def test_gt_overlay_lies_on_the_object_and_prediction_moves_with_its_camera(tmp_
 def test_report_stage_writes_all_tables_and_figures(tmp_path, renderer, monkeypatch):
     instances = make_scene(tmp_path, renderer)
     metrics = write_metrics(tmp_path)
-    for name in ABLATIONS:
+    for name in VARIANTS:
         (tmp_path / "data/eval" / name).mkdir(parents=True)
         predictions_of(instances, shift=3.0).to_parquet(tmp_path / f"data/eval/{name}/predictions.parquet")
         (metrics / "eval/cdf").mkdir(exist_ok=True)
@@ -222,10 +224,11 @@ def test_report_stage_writes_all_tables_and_figures(tmp_path, renderer, monkeypa
     targets.mkdir(parents=True)
     np.save(targets / "targets.npy", rng.normal(size=(len(instances), 8)))
     np.save(targets / "shape_db.npy", rng.normal(size=(3, 8)))
-    (targets / "meta.json").write_text(json.dumps({"kind": "disentangled", "dim": 8,
+    (targets / "meta.json").write_text(json.dumps({"embedding": "disentangled", "dim": 8,
                                                    "retrieval_slice": [0, 4]}))
-    params = {"data": {"name": "synth", "root": "data/synth"}, "report": {"qualitative_variant": "full-b32"},
-              "ablations": {k: {"embedding": v.embedding, "bins": v.bins} for k, v in ABLATIONS.items()}}
+    params = compose_params(["profile=smoke"], conf_dir=REPO / "conf")
+    params["variants"] = {k: {"embedding": v.embedding, "bins": v.bins} for k, v in VARIANTS.items()}
+    params["report"] = {"qualitative_variant": "full-b32"}
     (tmp_path / "params.yaml").write_text(json.dumps(params))
     monkeypatch.chdir(tmp_path)
     stage = runpy.run_path(str(REPO / "stages/report.py"), run_name="report")

@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapepose.evaluation.metrics import error_cdf, evaluate_predictions, pose_figures, subset_masks
+from shapepose.evaluation.metrics import evaluate_predictions, subset_masks
+from shapepose.geometry.pose_error import error_cdf, pose_figures
 
 
 def _table() -> pd.DataFrame:

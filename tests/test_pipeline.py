@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from shapepose.compose import compose_params
+from shapepose.data.instances import PRED_ROTATION_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 DVC = str(Path(sys.executable).with_name("dvc"))
@@ -56,19 +57,20 @@ def test_smoke_pipeline_produces_every_product(smoke: Path) -> None:
     tmp_path = smoke
     params = yaml.safe_load((tmp_path / "params.yaml").read_text())
 
-    for variant, row in params["ablations"].items():
+    for variant, row in params["variants"].items():
         metrics = json.loads((tmp_path / "metrics/eval" / f"{variant}.json").read_text())
         assert metrics["variant"] == variant and metrics["bins"] == row["bins"]
         assert metrics["n"]["test"] > 0
         assert 0.0 <= metrics["pose"]["pooled"]["acc_pi6"] <= 1.0
         assert (tmp_path / "models/regressor" / variant / "model.pt").is_file()
-    for kind in params["embedding"]["kinds"]:
-        assert (tmp_path / "metrics/embedding" / f"{kind}.json").is_file()
+    for embedding in params["embedding"]["kinds"]:
+        assert (tmp_path / "metrics/embedding" / f"{embedding}.json").is_file()
     for table in ("pose_comparison", "retrieval_comparison", "pose_ablation", "error_analysis"):
         for ext in ("md", "tex", "csv"):
             assert (tmp_path / "reports/tables" / f"{table}.{ext}").is_file()
-    status = subprocess.run([DVC, "status"], cwd=tmp_path, env=ENV, capture_output=True, text=True)
-    assert "changed" not in status.stdout, status.stdout
+    status = subprocess.run([DVC, "status", "--json"], cwd=tmp_path, env=ENV, capture_output=True,
+                            text=True)
+    assert status.returncode == 0 and json.loads(status.stdout) == {}, status.stdout + status.stderr
 
 
 def _predict(root: Path, *args: str) -> subprocess.CompletedProcess:
@@ -86,7 +88,7 @@ def test_predict_agrees_with_evaluate(smoke: Path, tmp_path: Path) -> None:
         assert run.returncode == 0, run.stderr
         (out,) = json.loads(run.stdout)
         assert out["shape"]["shape_id"] == row.pred_shape_id
-        expected = row[[f"p{i}{j}" for i in range(3) for j in range(3)]].to_numpy(float).reshape(3, 3)
+        expected = row[PRED_ROTATION_COLUMNS].to_numpy(float).reshape(3, 3)
         assert np.allclose(out["rotation"], expected, atol=1e-4)
         assert Path(out["mesh"]).is_file()
 

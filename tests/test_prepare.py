@@ -133,8 +133,8 @@ def test_prepare_stage_writes_every_output(fresh_pascal: Fixture, tmp_path: Path
     assert [m.shape_id for m in models] == list(range(5))
     metrics = json.loads((project / OUTPUTS[3]).read_text())
     assert metrics["n_shapes"] == 5 and metrics["n_instances"] == 8
-    assert metrics["instances"]["aeroplane"] == {"train": 4, "test": 2, "test_clean": 1}
-    assert metrics["instances"]["car"] == {"train": 1, "test": 1, "test_clean": 0}
+    assert metrics["instances"]["aeroplane"] == {"train": 4, "test": 2, "test_default": 1}
+    assert metrics["instances"]["car"] == {"train": 1, "test": 1, "test_default": 0}
     assert metrics["drops"]["coarse_only"] == 1 and metrics["drops"]["zero_angles"] == 1
     leftovers = [p.name for d in ("data/prepared", "metrics") for p in (project / d).iterdir()
                  if p.name.startswith(".")]

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from shapepose.data.augment import cut_crops, jitter_boxes, object_boxes, translation_targets
-from shapepose.evaluation.inference import Decoder, decode
+from shapepose.decoding import Decoder, decode
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_sixd, random_rotations

@@ -10,6 +10,7 @@ import pytest
 import scipy.io
 import trimesh
 
+from shapepose.data import pascal3d
 from shapepose.geometry.camera import project_3d
 from shapepose.geometry.rotations import euler_to_matrix
 from shapepose.synth.cad import build_model
@@ -82,7 +83,6 @@ def test_round_trip_render_write_read(renderer: Renderer, tmp_path: Path, catego
 
 def test_round_trip_through_official_reader(renderer: Renderer, tmp_path: Path) -> None:
     """The project's reader converts the file back to the 0-based values that were rendered."""
-    reader = pytest.importorskip("shapepose.data.pascal3d")
     from shapepose.synth.cad import build_database
     from shapepose.synth.writer import write_cad, write_image_sets
 
@@ -101,7 +101,7 @@ def test_round_trip_through_official_reader(renderer: Renderer, tmp_path: Path) 
                       ObjectAnnotation("person", (5, 5, 40, 90))])
     write_cad(tmp_path, "bottle", build_database(["bottle"])["bottle"])
     write_image_sets(tmp_path, ["bottle"], {}, {"val": [("2008_000007", {"bottle"}, set())]})
-    table = reader.load_instances(tmp_path, ["bottle"])
+    table = pascal3d.load_instances(tmp_path, ["bottle"])
     assert len(table) == 1
     row = table.iloc[0]
     assert (row.x1, row.y1, row.x2, row.y2) == box

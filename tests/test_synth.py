@@ -12,6 +12,7 @@ import trimesh
 
 from shapepose.categories import CAD_COUNTS, CATEGORIES
 from shapepose.config import SynthConfig
+from shapepose.data import pascal3d
 from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, model_count
 from shapepose.synth.generate import generate_dataset, plan_jobs
 from shapepose.synth.scenes import background, photos, sample_viewpoint
@@ -206,9 +207,8 @@ def test_annotation_nesting_and_cad_mat(tiny) -> None:
 
 
 def test_official_reader_reads_the_generation(tiny) -> None:
-    reader = pytest.importorskip("shapepose.data.pascal3d")
     out, stats = tiny
-    table = reader.load_instances(out, CATS)
+    table = pascal3d.load_instances(out, CATS)
     posed = [(img, o) for img in stats["images"] for o in img["objects"] if o["azimuth"] is not None]
     assert len(table) == len(posed)
     assert set(table.split) == {"train", "test"}

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from shapepose.categories import CATEGORIES, SHORT_NAMES
-from shapepose.config import Ablation
+from shapepose.config import Variant
 from shapepose.errors import DataError
 from shapepose.reporting import published
 from shapepose.reporting.readme import BEGIN, END, update_readme
@@ -21,13 +21,13 @@ from shapepose.reporting.tables import (build_tables, class_mean, format_number,
                                         read_eval_metrics, retrieval_comparison, to_csv, to_latex,
                                         to_markdown, write_tables)
 
-ABLATIONS = {"noemb-b8": Ablation("none", 8), "entangled-b32": Ablation("entangled", 32),
-             "full-b32": Ablation("disentangled", 32)}
+VARIANTS = {"noemb-b8": Variant("none", 8), "entangled-b32": Variant("entangled", 32),
+            "full-b32": Variant("disentangled", 32)}
 PAPER_OURS = {"med": published.POSE_MED_ERR[2].values, "acc": published.POSE_ACC_PI6[2].values,
               "top1": published.RETRIEVAL_TOP1[3].values}
 
 
-def eval_metrics(variant: str, ab: Ablation, offset: float, dataset: str = "synth") -> dict:
+def eval_metrics(variant: str, row: Variant, offset: float, dataset: str = "synth") -> dict:
     """A metrics/eval JSON in the fixed schema; full-b32 carries the paper's per-category values."""
     paper = variant == "full-b32"
     per_pose = {c: {"med_err_deg": PAPER_OURS["med"][c] if paper else 20.0 + offset + i,
@@ -38,12 +38,12 @@ def eval_metrics(variant: str, ab: Ablation, offset: float, dataset: str = "synt
     subset = {"n": 40, "pose": {"mean": {"med_err_deg": 15.0 + offset, "acc_pi6": 0.7},
                                 "pooled": {"med_err_deg": 14.0, "acc_pi6": 0.71}},
               "retrieval": {"mean": {"top1": 0.4}, "pooled": {"top1": 0.41}}}
-    retrieval = {"method": "classifier" if ab.embedding == "none" else "embedding",
+    retrieval = {"method": "classifier" if row.embedding == "none" else "embedding",
                  "mean": {"top1": 0.5}, "pooled": {"top1": 0.51}, "per_category": per_ret,
                  "by_classifier": {"mean": {"top1": 0.45}, "pooled": {"top1": 0.46}}}
-    if ab.embedding != "none":
+    if row.embedding != "none":
         retrieval["by_embedding"] = {"mean": {"top1": 0.55}, "pooled": {"top1": 0.56}}
-    return {"variant": variant, "embedding": ab.embedding, "bins": ab.bins, "dataset": dataset,
+    return {"variant": variant, "embedding": row.embedding, "bins": row.bins, "dataset": dataset,
             "n": {"test": 200, "default": 120},
             "pose": {"mean": {"med_err_deg": 12.0, "acc_pi6": 0.8},
                      "pooled": {"med_err_deg": 11.0 + offset, "acc_pi6": 0.81},
@@ -57,9 +57,9 @@ def write_metrics(root: Path, dataset: str = "synth") -> Path:
     """A metrics/ tree: eval JSONs, bin spacings, Stage I metrics."""
     metrics = root / "metrics"
     (metrics / "eval").mkdir(parents=True)
-    for offset, (name, ab) in enumerate(ABLATIONS.items()):
+    for offset, (name, row) in enumerate(VARIANTS.items()):
         (metrics / "eval" / f"{name}.json").write_text(
-            json.dumps(eval_metrics(name, ab, float(offset), dataset)))
+            json.dumps(eval_metrics(name, row, float(offset), dataset)))
     (metrics / "bins").mkdir()
     for n, spacing in ((1, None), (8, 81.2), (32, 57.14), (72, 40.0), (576, 19.5)):
         (metrics / "bins" / f"{n}.json").write_text(json.dumps(
@@ -67,8 +67,8 @@ def write_metrics(root: Path, dataset: str = "synth") -> Path:
                                                           "max": spacing},
              "random_to_nearest_deg": {"mean": 1.0, "max": 2.0}}))
     (metrics / "embedding").mkdir()
-    for kind, acc in (("disentangled", 0.9), ("entangled", 0.8)):
-        (metrics / "embedding" / f"{kind}.json").write_text(json.dumps(
+    for embedding, acc in (("disentangled", 0.9), ("entangled", 0.8)):
+        (metrics / "embedding" / f"{embedding}.json").write_text(json.dumps(
             {"shape_acc_rotated": acc, "shape_retrieval_rotated_top1": acc - 0.1,
              "pose_med_err_deg": 20.0 * acc, "pose_acc_pi6": acc - 0.2}))
     return metrics
@@ -90,7 +90,7 @@ def test_class_means_of_the_papers_rows_match_its_printed_means():
 
 
 def test_paper_values_fed_as_our_metrics_print_the_papers_means(tmp_path):
-    tables = {t.name: t for t in build_tables(ABLATIONS, write_metrics(tmp_path), "synth")}
+    tables = {t.name: t for t in build_tables(VARIANTS, write_metrics(tmp_path), "synth")}
     pose = csv_rows(to_csv(tables["pose_comparison"]))
     ours = {r["Metric"]: r for r in pose if r["Variant"] == "full-b32"}
     assert ours["MedErr"]["Mean"] == "10.3" and ours["MedErr"]["Dataset"] == "SynthPascal"
@@ -104,18 +104,18 @@ def test_paper_values_fed_as_our_metrics_print_the_papers_means(tmp_path):
     noemb = next(r for r in retrieval if r["Variant"] == "noemb-b8")
     assert noemb["Retrieved by"] == "classifier" and noemb["Mean (embedding)"] == ""
     ablation = csv_rows(to_csv(tables["pose_ablation"]))
-    assert [r["Variant"] for r in ablation if r["Dataset"] == "SynthPascal"] == list(ABLATIONS)
+    assert [r["Variant"] for r in ablation if r["Dataset"] == "SynthPascal"] == list(VARIANTS)
     full_ab = next(r for r in ablation if r["Variant"] == "full-b32")
     assert (full_ab["MedErr ↓"], full_ab["Acc_π/6 ↑"], full_ab["Spacing (°)"]) == ("10.3", "0.8350", "57.1")
     assert next(r for r in ablation if r["Method"] == "Ours w/o embedding (1 bin)")["Spacing (°)"] == ""
     errors = csv_rows(to_csv(tables["error_analysis"]))
-    assert len(errors) == 5 * (1 + len(ABLATIONS))
+    assert len(errors) == 5 * (1 + len(VARIANTS))
     paper_default = errors[0]
     assert (paper_default["Setting"], paper_default["MedErr ↓"]) == ("Default", "10.26")
 
 
 def test_bold_marks_the_best_per_column_within_each_dataset(tmp_path):
-    tables = {t.name: t for t in build_tables(ABLATIONS, write_metrics(tmp_path), "synth")}
+    tables = {t.name: t for t in build_tables(VARIANTS, write_metrics(tmp_path), "synth")}
     md = to_markdown(tables["pose_ablation"])
     paper = [line for line in md.splitlines() if "PASCAL3D+" in line]
     ours = [line for line in md.splitlines() if "SynthPascal" in line]
@@ -135,8 +135,8 @@ def test_bold_marks_the_best_per_column_within_each_dataset(tmp_path):
 
 def test_tables_are_byte_identical_for_the_same_metrics(tmp_path):
     metrics = write_metrics(tmp_path)
-    write_tables(build_tables(ABLATIONS, metrics, "synth"), tmp_path / "a")
-    write_tables(build_tables(ABLATIONS, metrics, "synth"), tmp_path / "b")
+    write_tables(build_tables(VARIANTS, metrics, "synth"), tmp_path / "a")
+    write_tables(build_tables(VARIANTS, metrics, "synth"), tmp_path / "b")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
     assert names == sorted(f"{t}.{ext}" for t in ("pose_comparison", "retrieval_comparison",
                                                    "pose_ablation", "error_analysis", "embedding")
@@ -153,7 +153,7 @@ def test_missing_categories_print_a_dash_and_leave_the_mean(tmp_path):
         del data["pose"]["per_category"][key]
     data["pose"]["per_category"]["boat"]["med_err_deg"] = None
     path.write_text(json.dumps(data))
-    variant = read_eval_metrics(path, "noemb-b8", ABLATIONS["noemb-b8"])
+    variant = read_eval_metrics(path, "noemb-b8", VARIANTS["noemb-b8"])
     row = next(r for r in csv_rows(to_csv(pose_comparison([variant]))) if r["Variant"] == "noemb-b8")
     assert row["bus"] == row["car"] == row["boat"] == ""
     kept = [20.0 + i for i, c in enumerate(CATEGORIES) if c not in ("bus", "car", "boat")]
@@ -183,7 +183,7 @@ def test_bad_metrics_name_the_file_and_field(tmp_path, edit, message):
     edit(data)
     path.write_text(json.dumps(data))
     with pytest.raises(DataError, match="noemb-b8.json") as info:
-        build_tables(ABLATIONS, metrics, "synth")
+        build_tables(VARIANTS, metrics, "synth")
     assert message in str(info.value)
 
 
@@ -191,11 +191,11 @@ def test_missing_metrics_file_is_a_clear_error(tmp_path):
     metrics = write_metrics(tmp_path)
     (metrics / "eval" / "entangled-b32.json").unlink()
     with pytest.raises(DataError, match="entangled-b32.json: not found"):
-        build_tables(ABLATIONS, metrics, "synth")
+        build_tables(VARIANTS, metrics, "synth")
 
 
 def test_pascal3d_metrics_are_compared_with_the_published_rows(tmp_path):
-    tables = {t.name: t for t in build_tables(ABLATIONS, write_metrics(tmp_path, "pascal3d"),
+    tables = {t.name: t for t in build_tables(VARIANTS, write_metrics(tmp_path, "pascal3d"),
                                               "pascal3d")}
     md = to_markdown(tables["retrieval_comparison"])
     bold_lines = [line for line in md.splitlines() if "**0.592**" in line]
@@ -205,7 +205,7 @@ def test_pascal3d_metrics_are_compared_with_the_published_rows(tmp_path):
 
 
 def test_readme_results_section_is_replaced_idempotently(tmp_path):
-    write_tables(build_tables(ABLATIONS, write_metrics(tmp_path), "synth"), tmp_path / "reports/tables")
+    write_tables(build_tables(VARIANTS, write_metrics(tmp_path), "synth"), tmp_path / "reports/tables")
     (tmp_path / "reports/figures").mkdir()
     (tmp_path / "reports/figures/error_cdf.png").write_bytes(b"png")
     readme = tmp_path / "README.md"

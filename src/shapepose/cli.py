@@ -19,15 +19,16 @@ import numpy as np
 import pandas as pd
 import torch
 
+from shapepose.data.augment import cut_crops, normalize, object_boxes
 from shapepose.data.crops import build_crop_cache
 from shapepose.data.meshes import CadModel, read_cad_models
 from shapepose.data.prepared import cad_index
+from shapepose.decoding import decode
 from shapepose.errors import DataError
-from shapepose.evaluation.inference import TrainedRegressor, decode, load_regressor
-from shapepose.data.augment import cut_crops, normalize, object_boxes
+from shapepose.evaluation.inference import TrainedRegressor, load_regressor
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_euler
-from shapepose.train.runtime import autocast, resolve_dtype, select_device
+from shapepose.runtime import autocast, resolve_dtype, select_device
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
 FOCAL_PX = 3000.0   # PASCAL3D+ viewport x focal: the "common camera model" of the up-to-scale pose

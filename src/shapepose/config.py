@@ -3,7 +3,8 @@
 ``conf/`` (Hydra) is the source of truth and ``params.yaml`` its committed composition. Every stage
 starts with :func:`load_params`, which checks keys and types against the dataclasses below and the
 values against what the method can run with; the first problem stops the stage with one message
-naming the key and what was expected.
+naming the key and what was expected. The dataclasses carry types only, no defaults (every field is
+``MISSING``): a default lives in ``conf/`` alone, and a key absent from ``params.yaml`` is an error.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from omegaconf import MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from shapepose.categories import CATEGORIES
+from shapepose.errors import ConfigError
 
 EMBEDDING_KINDS = ("disentangled", "entangled")
 VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
@@ -24,94 +26,92 @@ BACKBONES = ("resnet10", "resnet18", "resnet34", "resnet50")
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
-class ConfigError(ValueError):
-    """A bad value in params.yaml; the message names the key and what was expected."""
-
-
 @dataclass
 class DataConfig:
-    name: str = "synth"
+    name: str = MISSING
     root: str = MISSING
-    categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    categories: list[str] = MISSING
 
 
 @dataclass
 class DeviceConfig:
-    precision: str = "bf16"
-    workers: int = 2
+    precision: str = MISSING
+    workers: int = MISSING
 
 
 @dataclass
 class SynthConfig:
-    train_images: int = 2400
-    test_images: int = 900
-    width: int = 320
-    height: int = 240
-    max_objects: int = 3
-    cad_scale: int = 1
+    train_images: int = MISSING
+    test_images: int = MISSING
+    width: int = MISSING
+    height: int = MISSING
+    max_objects: int = MISSING
+    cad_scale: int = MISSING
 
 
 @dataclass
 class PrepareConfig:
-    crop_size: int = 80
-    crop_margin: float = 0.15
+    crop_size: int = MISSING
+    crop_margin: float = MISSING
 
 
 @dataclass
 class BinsConfig:
-    sizes: list[int] = field(default_factory=lambda: [1, 8, 32, 72, 576])
-    method: str = "hopf"
-    alpha: float = 0.5
-    beta_deg: Optional[float] = None
+    sizes: list[int] = MISSING
+    method: str = MISSING
+    alpha: float = MISSING
+    beta_deg: Optional[float] = MISSING
 
 
 @dataclass
 class VoxelizeConfig:
-    resolution: int = 32
+    resolution: int = MISSING
 
 
 @dataclass
 class EmbeddingConfig:
-    kinds: list[str] = field(default_factory=lambda: list(EMBEDDING_KINDS))
-    dim: int = 1024
-    bins: int = 32
-    lr: float = 1e-4
-    epochs: int = 8
-    samples_per_epoch: int = 5000
-    batch_size: int = 64
-    eval_samples: int = 2000
+    kinds: list[str] = MISSING
+    dim: int = MISSING
+    bins: int = MISSING
+    lr: float = MISSING
+    epochs: int = MISSING
+    samples_per_epoch: int = MISSING
+    batch_size: int = MISSING
+    eval_samples: int = MISSING
 
 
 @dataclass
 class RegressorConfig:
-    backbone: str = "resnet10"
-    image_size: int = 64
-    epochs: int = 12
-    batch_size: int = 64
-    lr: float = 1e-4
-    jitter: float = 0.05
-    blur_p: float = 0.2
-    val_fraction: float = 0.1
-    translation_bins: int = 3
-    pretrained_weights: Optional[str] = None
-    embed_weight: float = 1.0
+    backbone: str = MISSING
+    image_size: int = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    jitter: float = MISSING
+    blur_p: float = MISSING
+    val_fraction: float = MISSING
+    translation_bins: int = MISSING
+    pretrained_weights: Optional[str] = MISSING
+    embed_weight: float = MISSING
 
 
 @dataclass
-class Ablation:
-    embedding: str = "none"
-    bins: int = 32
+class Variant:
+    """One row of the Stage II table: ``embedding`` none | entangled | disentangled, ``bins`` N."""
+
+    embedding: str = MISSING
+    bins: int = MISSING
 
 
 @dataclass
 class ReportConfig:
-    qualitative_variant: str = "full-b32"
+    qualitative_variant: str = MISSING
 
 
 @dataclass
 class Config:
-    profile: str = "cpu"
-    seed: int = 0
+    profile: str = MISSING
+    seed: int = MISSING
     data: DataConfig = field(default_factory=DataConfig)
     device: DeviceConfig = field(default_factory=DeviceConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
@@ -120,7 +120,7 @@ class Config:
     voxelize: VoxelizeConfig = field(default_factory=VoxelizeConfig)
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
     regressor: RegressorConfig = field(default_factory=RegressorConfig)
-    ablations: dict[str, Ablation] = field(default_factory=dict)
+    variants: dict[str, Variant] = MISSING
     report: ReportConfig = field(default_factory=ReportConfig)
 
 
@@ -173,18 +173,18 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     _check(0 < r.val_fraction < 0.5, "regressor.val_fraction", "in (0, 0.5)", r.val_fraction)
     _check(r.pretrained_weights is None or Path(r.pretrained_weights).is_file(),
            "regressor.pretrained_weights", "null or an existing file", r.pretrained_weights)
-    _check(len(cfg.ablations) > 0, "ablations", "at least one variant", dict(cfg.ablations))
-    for name, ab in cfg.ablations.items():
-        _check(ab.embedding in VARIANT_EMBEDDINGS, f"ablations.{name}.embedding",
-               f"one of {VARIANT_EMBEDDINGS}", ab.embedding)
-        _check(ab.embedding == "none" or ab.embedding in cfg.embedding.kinds,
-               f"ablations.{name}.embedding",
+    _check(len(cfg.variants) > 0, "variants", "at least one variant", dict(cfg.variants))
+    for name, row in cfg.variants.items():
+        _check(row.embedding in VARIANT_EMBEDDINGS, f"variants.{name}.embedding",
+               f"one of {VARIANT_EMBEDDINGS}", row.embedding)
+        _check(row.embedding == "none" or row.embedding in cfg.embedding.kinds,
+               f"variants.{name}.embedding",
                f"an embedding network that is trained (embedding.kinds = {list(cfg.embedding.kinds)})",
-               ab.embedding)
-        _check(ab.bins in cfg.bins.sizes, f"ablations.{name}.bins",
-               f"a bin set that is generated (bins.sizes = {list(cfg.bins.sizes)})", ab.bins)
-    _check(cfg.report.qualitative_variant in cfg.ablations, "report.qualitative_variant",
-           f"one of the ablations {list(cfg.ablations)}", cfg.report.qualitative_variant)
+               row.embedding)
+        _check(row.bins in cfg.bins.sizes, f"variants.{name}.bins",
+               f"a bin set that is generated (bins.sizes = {list(cfg.bins.sizes)})", row.bins)
+    _check(cfg.report.qualitative_variant in cfg.variants, "report.qualitative_variant",
+           f"one of the variants {list(cfg.variants)}", cfg.report.qualitative_variant)
     if check_root:
         _check(Path(cfg.data.root).is_dir(), "data.root", "an existing directory", cfg.data.root)
 
@@ -219,16 +219,18 @@ def to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def embedding_kind_from_argv(argv: list[str], script: str) -> str:
-    """The one argument of a Stage I stage script, checked to be an embedding kind."""
+def embedding_from_argv(argv: list[str], script: str) -> str:
+    """The one argument of a Stage I stage script, checked to be an embedding (one of
+    ``EMBEDDING_KINDS``)."""
     if len(argv) != 2 or argv[1] not in EMBEDDING_KINDS:
-        raise ConfigError(f"usage: {script} KIND with KIND in {EMBEDDING_KINDS}, got {argv[1:]}")
+        raise ConfigError(f"usage: {script} EMBEDDING with EMBEDDING in {EMBEDDING_KINDS}, "
+                          f"got {argv[1:]}")
     return argv[1]
 
 
-def ablation_of(cfg: Config, variant: str) -> Ablation:
-    """The ablation row of ``variant``, or a ConfigError listing the known variants."""
-    if variant not in cfg.ablations:
-        raise ConfigError(f"params.yaml: 'ablations' has no variant {variant!r} "
-                          f"(known: {sorted(cfg.ablations)})")
-    return cfg.ablations[variant]
+def variant_of(cfg: Config, variant: str) -> Variant:
+    """The row of ``variant`` in ``variants``, or a ConfigError listing the known variants."""
+    if variant not in cfg.variants:
+        raise ConfigError(f"params.yaml: 'variants' has no variant {variant!r} "
+                          f"(known: {sorted(cfg.variants)})")
+    return cfg.variants[variant]

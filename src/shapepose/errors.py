@@ -5,7 +5,10 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-from shapepose.config import ConfigError
+
+class ConfigError(ValueError):
+    """A bad value in params.yaml or a bad stage argument; the message names the key and what was
+    expected."""
 
 
 class DataError(ValueError):

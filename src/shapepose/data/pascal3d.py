@@ -32,6 +32,7 @@ from scipy.io.matlab import mat_struct
 from tqdm import tqdm
 
 from shapepose.categories import CATEGORIES
+from shapepose.data.instances import FLAG_COLUMNS, ROTATION_COLUMNS, default_mask
 from shapepose.data.meshes import CadModel, load_off, make_mesh
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
@@ -41,15 +42,13 @@ log = logging.getLogger(__name__)
 SOURCES = ("imagenet", "pascal")
 VOC_MAIN = Path("PASCAL/VOCdevkit/VOC2012/ImageSets/Main")
 IMAGE_EXTENSIONS = (".jpg", ".JPEG", ".jpeg", ".JPG", ".png")
-ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
 CONTINUOUS_FIELDS = ("azimuth", "elevation", "theta", "distance", "focal", "viewport", "px", "py")
-FLAG_FIELDS = ("truncated", "occluded", "difficult")
 DROP_REASONS = ("no_viewpoint", "coarse_only", "incomplete_viewpoint", "zero_distance",
                 "zero_angles", "no_cad_index")
 COLUMNS = (["instance_id", "image_path", "annotation_path", "category", "source", "split",
             "image_id", "object_index", "cad_index", "shape_id", "x1", "y1", "x2", "y2", "img_w",
             "img_h", "azimuth", "elevation", "theta", "distance", "focal", "viewport", "px", "py"]
-           + ROTATION_COLUMNS + list(FLAG_FIELDS))
+           + ROTATION_COLUMNS + list(FLAG_COLUMNS))
 
 
 @dataclass
@@ -348,7 +347,7 @@ def _read_record(path: Path, category: str, source: str, split: str, list_file: 
             **{k: view[k] for k in ("azimuth", "elevation", "theta", "distance", "focal",
                                     "viewport")},
             "px": view["px"] - 1.0, "py": view["py"] - 1.0,
-            **{name: _flag(obj, name, _where(path, index, name), report) for name in FLAG_FIELDS},
+            **{name: _flag(obj, name, _where(path, index, name), report) for name in FLAG_COLUMNS},
         })
     return rows
 
@@ -490,7 +489,7 @@ def load_instances_with_report(root: str | Path, categories: Iterable[str] | Non
         table[name] = R[:, k]
     table = table[COLUMNS].astype({"object_index": np.int64, "cad_index": np.int64,
                                    "img_w": np.int64, "img_h": np.int64,
-                                   **{f: bool for f in FLAG_FIELDS}})
+                                   **{f: bool for f in FLAG_COLUMNS}})
     log.info("read %d annotation files under %s: kept %d objects, ignored %d of other classes, "
              "dropped %s, clipped %d boxes", report.annotation_files, root, len(table),
              report.other_class, report.drop_totals(), report.boxes_clipped)
@@ -528,18 +527,18 @@ def validate_instances(table: pd.DataFrame, counts: dict[str, int], categories: 
 
 def summarize(table: pd.DataFrame, report: LoadReport, n_shapes: int,
               categories: Iterable[str] | None = None) -> dict[str, Any]:
-    """Counts for ``metrics/prepare.json``: instances per category and split (and the clean test
-    objects the main tables use), drops by reason, the number of CAD models."""
-    clean = ~(table["truncated"] | table["occluded"] | table["difficult"])
+    """Counts for ``metrics/prepare.json``: instances per category and split (and the test objects
+    of the default set, which the main tables use), drops by reason, the number of CAD models."""
+    default = default_mask(table)
     per_category = {}
     for category in _categories(categories):
         rows = table["category"] == category
         per_category[category] = {
             "train": int((rows & (table["split"] == "train")).sum()),
             "test": int((rows & (table["split"] == "test")).sum()),
-            "test_clean": int((rows & (table["split"] == "test") & clean).sum()),
+            "test_default": int((rows & (table["split"] == "test") & default).sum()),
         }
     return {"n_instances": int(len(table)), "n_train": int((table["split"] == "train").sum()),
             "n_test": int((table["split"] == "test").sum()),
-            "n_test_clean": int(((table["split"] == "test") & clean).sum()),
+            "n_test_default": int(((table["split"] == "test") & default).sum()),
             "n_shapes": int(n_shapes), "instances": per_category, **report.as_dict()}

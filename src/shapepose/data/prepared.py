@@ -11,9 +11,8 @@ import numpy as np
 import pandas as pd
 import torch
 
+from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.errors import DataError
-
-ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
 
 
 @dataclass

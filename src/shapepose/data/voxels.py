@@ -291,7 +291,8 @@ class VolumeRotator:
                        for s in self.samples]
 
     @property
-    def n_models(self) -> int:
+    def n_shapes(self) -> int:
+        """Number of CAD models (``shape_id`` 0..n_shapes-1)."""
         return len(self.points)
 
     @classmethod
@@ -367,5 +368,5 @@ def plot_voxels(grids: Sequence[np.ndarray], titles: Sequence[str], path: str | 
         ax.set_axis_off()
         ax.set_title(title, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=90, format="png")
+    fig.savefig(path, dpi=90, format="png", metadata={"Software": None})
     plt.close(fig)

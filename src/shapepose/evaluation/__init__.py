@@ -1,1 +1,1 @@
-"""Evaluation with the standard protocol: metrics, retrieval and inference on crops."""
+"""Evaluation with the standard protocol: a trained regressor's predictions and their metrics."""

@@ -1,7 +1,7 @@
-"""Turning regression-network outputs into predictions, and loading a trained regressor.
+"""Loading a trained regressor (the model directory ``train_regressor`` writes) for inference.
 
-Used by validation during training, by the ``evaluate`` stage and by ``shapepose predict``, so that
-all three decode exactly the same way.
+Used by the ``evaluate`` stage and by ``shapepose predict``; decoding itself is
+:mod:`shapepose.decoding`, shared with validation during training.
 """
 
 from __future__ import annotations
@@ -13,50 +13,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapepose.evaluation.retrieval import nearest_shapes
+from shapepose.checkpoint import load_checkpoint
+from shapepose.decoding import Decoder
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.train.checkpoint import load_checkpoint
-
-TOP_K = 5
-
-
-@dataclass
-class Decoder:
-    """What decoding needs besides the network: codecs and the shape database."""
-
-    rotation: RotationCodec
-    translation: TranslationCodec
-    shape_db: torch.Tensor | None        # (M, dim) canonical-pose embeddings, None for `none`
-    retrieval_slice: tuple[int, int]
-
-    def to(self, device: torch.device) -> "Decoder":
-        self.rotation = self.rotation.to(device)
-        self.translation = self.translation.to(device)
-        if self.shape_db is not None:
-            self.shape_db = self.shape_db.to(device)
-        return self
-
-
-@torch.no_grad()
-def decode(out: dict[str, torch.Tensor], decoder: Decoder) -> dict[str, torch.Tensor]:
-    """Rotation (bin with the highest score, its delta applied), translation, and the retrieved shape
-    by the classifier and, when the variant has an embedding, by the nearest shape embedding."""
-    R, bin_idx, bin_score = decoder.rotation.decode(out["bin_logits"].float(), out["sixd"].float())
-    t = decoder.translation.decode(out["t_logits"].float(), out["t_residual"].float())
-    probs = torch.softmax(out["shape_logits"].float(), dim=1)
-    cls_scores, cls_idx = torch.topk(probs, min(TOP_K, probs.shape[1]), dim=1)
-    result = {"rotation": R, "bin_index": bin_idx, "bin_score": bin_score, "translation": t,
-              "classifier_top": cls_idx, "classifier_scores": cls_scores}
-    if decoder.shape_db is not None:
-        a, b = decoder.retrieval_slice
-        idx, dist = nearest_shapes(out["embedding"].float()[:, a:b], decoder.shape_db[:, a:b], TOP_K)
-        result["embedding_top"] = idx
-        result["embedding_dist"] = dist
-        result["shape"] = idx[:, 0]
-    else:
-        result["shape"] = cls_idx[:, 0]
-    return result
 
 
 @dataclass

@@ -16,21 +16,15 @@ import math
 import numpy as np
 import pandas as pd
 
-ACC_THRESHOLD_DEG = 30.0
+from shapepose.data.instances import default_mask
+from shapepose.geometry.pose_error import pose_figures
+
 SUBSETS = ("default", "small", "large", "occluded", "truncated")
 
 
-def _clean(x: float) -> float | None:
+def _json_float(x: float | None) -> float | None:
     """JSON-safe float: NaN (an empty group) becomes null."""
     return None if x is None or math.isnan(x) else float(x)
-
-
-def pose_figures(err_deg: np.ndarray) -> dict[str, float | None]:
-    """MedErr and Acc_pi/6 of an array of rotation errors (NaN/None when empty)."""
-    err = np.asarray(err_deg, dtype=np.float64)
-    if err.size == 0:
-        return {"med_err_deg": None, "acc_pi6": None}
-    return {"med_err_deg": float(np.median(err)), "acc_pi6": float(np.mean(err < ACC_THRESHOLD_DEG))}
 
 
 def top1(correct: np.ndarray) -> float | None:
@@ -41,7 +35,7 @@ def top1(correct: np.ndarray) -> float | None:
 
 def _class_mean(values: list[float | None]) -> float | None:
     present = [v for v in values if v is not None]
-    return _clean(float(np.mean(present))) if present else None
+    return _json_float(float(np.mean(present))) if present else None
 
 
 def subset_masks(pred: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -49,7 +43,7 @@ def subset_masks(pred: pd.DataFrame) -> dict[str, np.ndarray]:
     trunc = pred["truncated"].to_numpy(bool)
     occl = pred["occluded"].to_numpy(bool)
     diff = pred["difficult"].to_numpy(bool)
-    default = ~(trunc | occl | diff)
+    default = default_mask(pred)
     area = ((pred["x2"] - pred["x1"]) * (pred["y2"] - pred["y1"])).to_numpy(np.float64)
     small = np.zeros(len(pred), bool)
     large = np.zeros(len(pred), bool)
@@ -123,16 +117,10 @@ def evaluate_predictions(pred: pd.DataFrame, categories: list[str]) -> dict:
         "pose": main["pose"],
         "retrieval": retrieval,
         "translation": {
-            "median_err_xy": _clean(float(np.median(default["t_err_xy"]))) if len(default) else None,
-            "median_rel_err_z": _clean(float(np.median(default["t_rel_err_z"]))) if len(default) else None,
+            "median_err_xy": (_json_float(float(np.median(default["t_err_xy"])))
+                              if len(default) else None),
+            "median_rel_err_z": (_json_float(float(np.median(default["t_rel_err_z"])))
+                                 if len(default) else None),
         },
         "subsets": subsets,
     }
-
-
-def error_cdf(err_deg: np.ndarray, step_deg: float = 1.0) -> pd.DataFrame:
-    """Fraction of errors at or below each threshold 0..180 deg (the rotation error CDF)."""
-    thresholds = np.arange(0.0, 180.0 + step_deg / 2, step_deg)
-    err = np.sort(np.asarray(err_deg, np.float64))
-    frac = np.searchsorted(err, thresholds, side="right") / max(len(err), 1)
-    return pd.DataFrame({"error_deg": thresholds, "fraction": np.round(frac, 6)})

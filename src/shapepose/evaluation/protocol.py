@@ -11,18 +11,20 @@ import pandas as pd
 import torch
 
 from shapepose.data.augment import cut_crops, normalize, object_boxes, translation_targets
+from shapepose.data.instances import (FLAG_COLUMNS, PRED_ROTATION_COLUMNS, ROTATION_COLUMNS,
+                                      default_mask)
 from shapepose.data.prepared import Prepared
+from shapepose.decoding import decode
 from shapepose.errors import DataError
-from shapepose.evaluation.inference import TrainedRegressor, decode
+from shapepose.evaluation.inference import TrainedRegressor
 from shapepose.evaluation.metrics import evaluate_predictions, size_groups
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import geodesic_deg, matrix_to_euler
-from shapepose.train.runtime import autocast
+from shapepose.runtime import autocast
 
-PRED_ROTATION_COLUMNS = [f"p{i}{j}" for i in range(3) for j in range(3)]
 CARRIED_COLUMNS = ["instance_id", "image_path", "category", "shape_id", "cad_index", "x1", "y1",
-                   "x2", "y2", "img_w", "img_h", "truncated", "occluded", "difficult", "focal",
-                   "viewport", "px", "py", "distance"] + [f"r{i}{j}" for i in range(3) for j in range(3)]
+                   "x2", "y2", "img_w", "img_h", *FLAG_COLUMNS, "focal", "viewport", "px", "py",
+                   "distance", *ROTATION_COLUMNS]
 
 
 @torch.no_grad()
@@ -92,7 +94,7 @@ def evaluate_variant(trained: TrainedRegressor, data: Prepared, categories: list
                         "the protocol's class mean needs every category in data.categories")
     rows = np.flatnonzero(test.to_numpy())
     pred = predict_rows(trained, data, rows, batch_size, dtype, device)
-    pred["in_default"] = ~(pred["truncated"] | pred["occluded"] | pred["difficult"])
+    pred["in_default"] = default_mask(pred)
     pred["size_group"] = size_groups(pred)
     metrics = evaluate_predictions(pred, categories)
     return pred, metrics

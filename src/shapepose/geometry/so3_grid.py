@@ -16,11 +16,14 @@ a quaternion and its negative are the same rotation.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from shapepose.atomic import atomic_path
+from shapepose.errors import DataError
 from shapepose.geometry.rotations import random_rotations
 
 METHODS = ("hopf", "super_fibonacci")
@@ -194,3 +197,33 @@ def spacing_stats(bins: np.ndarray, n_random: int = 20000, seed: int = 0) -> dic
                 if nn.size else {"min": None, "mean": None, "max": None})
     return {"n": int(len(bins)), "nn_spacing_deg": nn_stats,
             "random_to_nearest_deg": {"mean": float(to_nearest.mean()), "max": float(to_nearest.max())}}
+
+
+def bins_file(directory: str | Path, n: int) -> Path:
+    """Where the ``rotation_bins@N`` stage keeps the N bins: ``<directory>/so3_<N>.npy``."""
+    return Path(directory) / f"so3_{n}.npy"
+
+
+def write_bins(directory: str | Path, bins: np.ndarray) -> Path:
+    """Write bins ``(N, 3, 3)`` float64 to :func:`bins_file`, atomically; returns the path."""
+    path = bins_file(directory, len(bins))
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, np.asarray(bins, dtype=np.float64))
+    return path
+
+
+def read_bins(directory: str | Path, n: int) -> np.ndarray:
+    """The N bins written by :func:`write_bins`, checked to be ``(N, 3, 3)`` rotations."""
+    path = bins_file(directory, n)
+    if not path.is_file():
+        raise DataError(f"{path}: missing (run the rotation_bins@{n} stage; every bin count a "
+                        "network uses must be listed in bins.sizes)")
+    try:
+        bins = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: not a readable .npy file ({exc})") from None
+    if bins.ndim != 3 or bins.shape != (n, 3, 3):
+        raise DataError(f"{path}: shape {bins.shape}; expected ({n}, 3, 3) rotations")
+    if not np.allclose(bins @ bins.transpose(0, 2, 1), np.eye(3), atol=1e-6):
+        raise DataError(f"{path}: expected rotation matrices (R R^T = I)")
+    return bins

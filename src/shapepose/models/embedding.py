@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-KINDS = ("disentangled", "entangled")
+from shapepose.config import EMBEDDING_KINDS
 INPUT_SIZE = 32
 TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-pool 2 (6³)
 
@@ -18,27 +18,27 @@ TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-po
 class EmbeddingNet(nn.Module):
     """VoxNet trunk -> ``dim`` embedding -> shape logits, N bin logits and N 6D deltas."""
 
-    def __init__(self, kind: str, n_shapes: int, n_bins: int, dim: int = 1024):
+    def __init__(self, embedding: str, n_shapes: int, n_bins: int, dim: int = 1024):
         super().__init__()
-        if kind not in KINDS:
-            raise ValueError(f"embedding kind must be one of {KINDS}, got {kind!r}")
+        if embedding not in EMBEDDING_KINDS:
+            raise ValueError(f"embedding must be one of {EMBEDDING_KINDS}, got {embedding!r}")
         if dim < 2 or dim % 2:
             raise ValueError(f"embedding dim must be an even number >= 2, got {dim}")
-        self.kind, self.n_shapes, self.n_bins, self.dim = kind, n_shapes, n_bins, dim
+        self.embedding, self.n_shapes, self.n_bins, self.dim = embedding, n_shapes, n_bins, dim
         self.trunk = nn.Sequential(
             nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
             nn.MaxPool3d(2), nn.Dropout(0.3),
             nn.Flatten(), nn.Linear(TRUNK_FEATURES, dim),
         )
-        head_in = dim // 2 if kind == "disentangled" else dim
+        head_in = dim // 2 if embedding == "disentangled" else dim
         self.shape_head = nn.Linear(head_in, n_shapes)
         self.bin_head = nn.Linear(head_in, n_bins)
         self.delta_head = nn.Linear(head_in, n_bins * 6)
 
     def constructor_args(self) -> dict:
         """The arguments that rebuild this network (stored with its weights)."""
-        return {"kind": self.kind, "n_shapes": self.n_shapes, "n_bins": self.n_bins, "dim": self.dim}
+        return {"embedding": self.embedding, "n_shapes": self.n_shapes, "n_bins": self.n_bins, "dim": self.dim}
 
     def embed(self, volume: torch.Tensor) -> torch.Tensor:
         """(B,1,32,32,32) occupancy -> (B, dim) embedding."""
@@ -48,11 +48,11 @@ class EmbeddingNet(nn.Module):
 
     def shape_vector(self, emb: torch.Tensor) -> torch.Tensor:
         """The part of the embedding the shape classifier (and retrieval) reads."""
-        return emb[:, : self.dim // 2] if self.kind == "disentangled" else emb
+        return emb[:, : self.dim // 2] if self.embedding == "disentangled" else emb
 
     def pose_vector(self, emb: torch.Tensor) -> torch.Tensor:
         """The part of the embedding the pose head reads."""
-        return emb[:, self.dim // 2:] if self.kind == "disentangled" else emb
+        return emb[:, self.dim // 2:] if self.embedding == "disentangled" else emb
 
     def forward(self, volume: torch.Tensor) -> dict[str, torch.Tensor]:
         """embedding (B,dim), shape_logits (B,n_shapes), bin_logits (B,N), sixd (B,N,6)."""

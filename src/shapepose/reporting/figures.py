@@ -7,9 +7,7 @@ by the project's renderer (:mod:`shapepose.synth.render`) with the PASCAL3D+ cam
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -22,9 +20,12 @@ from matplotlib.figure import Figure
 
 from shapepose.atomic import atomic_path
 from shapepose.categories import CATEGORIES, SHORT_NAMES
-from shapepose.config import EMBEDDING_KINDS, Ablation
+from shapepose.config import EMBEDDING_KINDS, Variant
+from shapepose.data.instances import PRED_ROTATION_COLUMNS, ROTATION_COLUMNS
 from shapepose.data.meshes import read_cad_models
+from shapepose.data.targets import Targets, read_targets
 from shapepose.errors import DataError
+from shapepose.geometry.pose_error import ACC_THRESHOLD_DEG
 from shapepose.reporting.tables import method_label
 from shapepose.synth.render import RenderItem, overlay
 
@@ -38,8 +39,7 @@ FIGURE_NAMES = ("qualitative", "failures_pose", "failures_retrieval", "error_cdf
 PREDICTION_COLUMNS = ("instance_id", "image_path", "category", "shape_id", "x1", "y1", "x2", "y2",
                       "img_w", "img_h", "truncated", "occluded", "in_default", "rot_err_deg",
                       "pred_px", "pred_py", "pred_distance", "focal", "viewport", "pred_shape_id",
-                      "retrieval_correct", *(f"r{i}{j}" for i in range(3) for j in range(3)),
-                      *(f"p{i}{j}" for i in range(3) for j in range(3)))
+                      "retrieval_correct", *ROTATION_COLUMNS, *PRED_ROTATION_COLUMNS)
 GT_CAMERA_COLUMNS = ("px", "py", "distance")
 CATEGORY_COLORS = tuple(colormaps["tab20"].colors[i] for i in (*range(0, 20, 2), 1, 5))
 
@@ -80,7 +80,7 @@ def error_cdf_figure(cdfs: Mapping[str, pd.DataFrame]) -> Figure:
     for index, (label, df) in enumerate(cdfs.items()):
         ax.plot(df["error_deg"], df["fraction"], drawstyle="steps-post", label=label,
                 color=f"C{index % 10}", linewidth=1.4)
-    ax.axvline(30.0, color="0.5", linestyle=":", linewidth=1)
+    ax.axvline(ACC_THRESHOLD_DEG, color="0.5", linestyle=":", linewidth=1)
     ax.text(31, 0.02, "π/6", color="0.4", fontsize=8)
     ax.set(xlim=(0, 180), ylim=(0, 1), xlabel="rotation error (degrees)",
            ylabel="fraction of instances", title="Rotation error CDF (default test set)")
@@ -142,41 +142,6 @@ def training_curves_figure(runs: Mapping[str, Mapping[str, Mapping[str, pd.DataF
 
 # ---------------------------------------------------------------- embedding space
 
-@dataclass(frozen=True)
-class EmbeddingSet:
-    """A Stage I network's target vectors (aligned with the instance table) and shape database."""
-
-    kind: str
-    targets: np.ndarray         # (N, dim)
-    shape_db: np.ndarray        # (n_shapes, dim)
-    shape_slice: slice
-    pose_slice: slice
-
-
-def read_embedding_set(directory: str | Path, n_instances: int) -> EmbeddingSet:
-    """``data/targets/<kind>/``: ``targets.npy``, ``shape_db.npy`` and ``meta.json``."""
-    directory = Path(directory)
-    meta_path = directory / "meta.json"
-    if not meta_path.is_file():
-        raise DataError(f"{meta_path}: not found (run embed_targets@{directory.name})")
-    meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    for key in ("kind", "dim", "retrieval_slice"):
-        if key not in meta:
-            raise DataError(f"{meta_path}: field '{key}' is missing")
-    dim = meta["dim"]
-    start, end = meta["retrieval_slice"]
-    targets = np.load(directory / "targets.npy")
-    shape_db = np.load(directory / "shape_db.npy")
-    if targets.shape != (n_instances, dim):
-        raise DataError(f"{directory / 'targets.npy'}: expected shape ({n_instances}, {dim}) "
-                        f"(one row per instance of instances.parquet), got {targets.shape}")
-    if shape_db.ndim != 2 or shape_db.shape[1] != dim:
-        raise DataError(f"{directory / 'shape_db.npy'}: expected shape (n_shapes, {dim}), "
-                        f"got {shape_db.shape}")
-    pose = slice(dim // 2, dim) if meta["kind"] == "disentangled" else slice(0, dim)
-    return EmbeddingSet(meta["kind"], targets, shape_db, slice(start, end), pose)
-
-
 def pca_2d(x: np.ndarray, *others: np.ndarray) -> tuple[np.ndarray, ...]:
     """Project ``x`` (and ``others``, with x's mean and axes) on x's first two principal axes.
 
@@ -193,9 +158,9 @@ def pca_2d(x: np.ndarray, *others: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple((np.asarray(a, np.float64) - mean) @ axes.T for a in (x, *others))
 
 
-def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame,
+def embedding_space_figure(sets: Sequence[Targets], instances: pd.DataFrame,
                            shape_categories: np.ndarray, max_points: int = 2000) -> Figure:
-    """Per embedding kind: shape vectors by category, by model within one category, and pose
+    """Per embedding: shape vectors by category, by model within one category, and pose
     vectors by azimuth (PCA to 2D). ``shape_categories[shape_id]`` names each database model."""
     rng = np.random.default_rng(SEED)
     rows = np.sort(rng.choice(len(instances), size=min(max_points, len(instances)), replace=False))
@@ -210,7 +175,7 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
         for ax in axes[0, 1:]:
             ax.set_axis_off()
     for row_axes, emb in zip(axes, sets):
-        shape, db = pca_2d(emb.targets[rows, emb.shape_slice], emb.shape_db[:, emb.shape_slice])
+        shape, db = pca_2d(emb.vectors[rows, emb.shape_slice], emb.shape_db[:, emb.shape_slice])
         ax = row_axes[0]
         for index, cat in enumerate(CATEGORIES):
             sel, dsel = cats == cat, shape_categories == cat
@@ -219,7 +184,7 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
                 ax.scatter(*shape[sel].T, s=4, color=color, alpha=0.5, label=SHORT_NAMES[cat])
             if dsel.any():
                 ax.scatter(*db[dsel].T, s=40, marker="*", color=color, edgecolor="k", linewidth=0.4)
-        ax.set_title(f"{emb.kind}: shape vectors by category (★ database)", fontsize=9)
+        ax.set_title(f"{emb.embedding}: shape vectors by category (★ database)", fontsize=9)
         ax.legend(fontsize=6, markerscale=2, ncol=2)
         ax = row_axes[1]
         if focus is None:
@@ -227,7 +192,7 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
         else:
             sel = cats == focus
             ids = np.flatnonzero(shape_categories == focus)
-            focus_shape, focus_db = pca_2d(emb.targets[rows[sel], emb.shape_slice],
+            focus_shape, focus_db = pca_2d(emb.vectors[rows[sel], emb.shape_slice],
                                            emb.shape_db[ids, emb.shape_slice])
             for index, sid in enumerate(ids):
                 color = f"C{index % 10}"
@@ -235,14 +200,14 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
                            label=f"model {sid}")
                 ax.scatter(*focus_db[index], s=60, marker="*", color=color, edgecolor="k",
                            linewidth=0.4)
-            ax.set_title(f"{emb.kind}: shape vectors of {focus} by model", fontsize=9)
+            ax.set_title(f"{emb.embedding}: shape vectors of {focus} by model", fontsize=9)
             ax.legend(fontsize=6, ncol=2)
         ax = row_axes[2]
-        (pose,) = pca_2d(emb.targets[rows, emb.pose_slice])
+        (pose,) = pca_2d(emb.vectors[rows, emb.pose_slice])
         points = ax.scatter(*pose.T, s=4, c=instances["azimuth"].to_numpy()[rows], cmap="twilight",
                             vmin=0, vmax=360)
         fig.colorbar(points, ax=ax, label="azimuth (°)")
-        ax.set_title(f"{emb.kind}: pose vectors by azimuth", fontsize=9)
+        ax.set_title(f"{emb.embedding}: pose vectors by azimuth", fontsize=9)
         for ax in row_axes:
             ax.tick_params(labelsize=7)
     fig.tight_layout()
@@ -396,13 +361,13 @@ def failures_figure(cases: pd.DataFrame, meshes: Mapping[int, trimesh.Trimesh], 
 
 # ---------------------------------------------------------------- all figures
 
-def _ordered_kinds(directory: Path) -> list[Path]:
+def _ordered_embeddings(directory: Path) -> list[Path]:
     found = [p for p in directory.iterdir() if p.is_dir()] if directory.is_dir() else []
     return sorted(found, key=lambda p: (EMBEDDING_KINDS.index(p.name) if p.name in EMBEDDING_KINDS
                                         else len(EMBEDDING_KINDS), p.name))
 
 
-def write_figures(ablations: Mapping[str, Ablation], qualitative_variant: str, data_root: str | Path,
+def write_figures(variants: Mapping[str, Variant], qualitative_variant: str, data_root: str | Path,
                   out_dir: str | Path = "reports/figures", metrics_dir: str | Path = "metrics",
                   data_dir: str | Path = "data") -> list[Path]:
     """Write the six report figures into ``out_dir`` (each atomically); returns their paths."""
@@ -416,7 +381,8 @@ def write_figures(ablations: Mapping[str, Ablation], qualitative_variant: str, d
     models = read_cad_models(data_dir / "prepared" / "cad")
     meshes = {m.shape_id: m.mesh for m in models}
     shape_categories = np.array([m.category for m in sorted(models, key=lambda m: m.shape_id)])
-    labels = {name: f"{method_label(ab.embedding, ab.bins)} [{name}]" for name, ab in ablations.items()}
+    labels = {name: f"{method_label(row.embedding, row.bins)} [{name}]"
+              for name, row in variants.items()}
     figures: dict[str, Figure] = {}
 
     pred = read_predictions(data_dir / "eval" / qualitative_variant / "predictions.parquet", instances)
@@ -428,13 +394,13 @@ def write_figures(ablations: Mapping[str, Ablation], qualitative_variant: str, d
         pick_retrieval_failures(pred), meshes, data_root,
         f"{labels[qualitative_variant]}: wrong retrievals (GT model green, retrieved model blue)")
     figures["error_cdf"] = error_cdf_figure(
-        {labels[name]: read_cdf(metrics_dir / "eval" / "cdf" / f"{name}.csv") for name in ablations})
-    sets = [read_embedding_set(d, len(instances)) for d in _ordered_kinds(data_dir / "targets")]
+        {labels[name]: read_cdf(metrics_dir / "eval" / "cdf" / f"{name}.csv") for name in variants})
+    sets = [read_targets(d, len(instances)) for d in _ordered_embeddings(data_dir / "targets")]
     figures["embedding_space"] = embedding_space_figure(sets, instances, shape_categories)
     runs = {"regressor": {name: read_dvclive_logs(metrics_dir / "train" / "regressor" / name)
-                          for name in ablations},
+                          for name in variants},
             "embedding": {d.name: read_dvclive_logs(d)
-                          for d in _ordered_kinds(metrics_dir / "train" / "embedding")}}
+                          for d in _ordered_embeddings(metrics_dir / "train" / "embedding")}}
     figures["training_curves"] = training_curves_figure(runs)
 
     paths = []
@@ -446,7 +412,7 @@ def write_figures(ablations: Mapping[str, Ablation], qualitative_variant: str, d
 
 
 __all__ = ["DPI", "FIGURE_NAMES", "save_figure", "read_cdf", "error_cdf_figure", "read_dvclive_logs",
-           "training_curves_figure", "EmbeddingSet", "read_embedding_set", "pca_2d",
+           "training_curves_figure", "pca_2d",
            "embedding_space_figure", "read_predictions", "pick_qualitative", "pick_pose_failures",
            "pick_retrieval_failures", "crop_window", "read_image", "overlay_panels", "overlay_grid",
            "qualitative_figure", "failures_figure", "write_figures"]

@@ -27,7 +27,7 @@ class CategoryRow:
 
 @dataclass(frozen=True)
 class AblationRow:
-    """One row of Table 3: a method setting (embedding kind, bin count) and its mean metrics."""
+    """One row of Table 3: a method setting (embedding, bin count) and its mean metrics."""
 
     method: str
     embedding: str | None

@@ -23,7 +23,7 @@ import pandas as pd
 
 from shapepose.atomic import atomic_path
 from shapepose.categories import CATEGORIES, SHORT_NAMES
-from shapepose.config import EMBEDDING_KINDS, Ablation
+from shapepose.config import EMBEDDING_KINDS, Variant
 from shapepose.errors import DataError
 from shapepose.reporting import published
 
@@ -244,18 +244,18 @@ def _check_categories(data: Mapping[str, Any], field: str, path: Path, keys: tup
             _get(data, f"{field}.{cat}.{key}", path)
 
 
-def read_eval_metrics(path: str | Path, variant: str, ablation: Ablation,
+def read_eval_metrics(path: str | Path, variant: str, row: Variant,
                       dataset: str | None = None) -> VariantMetrics:
     """Read and check ``metrics/eval/<variant>.json`` against the variant's params row (and the
     configured dataset, when given): stale or foreign metrics are a DataError, not a wrong table."""
     path = Path(path)
     data = _read_json(path)
-    for field, expected in (("variant", variant), ("embedding", ablation.embedding),
-                            ("bins", ablation.bins)):
+    for field, expected in (("variant", variant), ("embedding", row.embedding),
+                            ("bins", row.bins)):
         got = _get(data, field, path, "an integer" if field == "bins" else "a string")
         if got != expected:
             raise DataError(f"{path}: field '{field}' is {got!r}, expected {expected!r} "
-                            f"(params.yaml ablations.{variant}); re-run evaluate@{variant}")
+                            f"(params.yaml variants.{variant}); re-run evaluate@{variant}")
     got_dataset = _get(data, "dataset", path, "a string")
     if got_dataset not in DATASET_LABELS:
         raise DataError(f"{path}: field 'dataset' must be one of {sorted(DATASET_LABELS)}, "
@@ -268,21 +268,21 @@ def read_eval_metrics(path: str | Path, variant: str, ablation: Ablation,
                   "retrieval.by_classifier.mean.top1"):
         _get(data, field, path)
     _get(data, "retrieval.method", path, "a string")
-    if ablation.embedding != "none":
+    if row.embedding != "none":
         _get(data, "retrieval.by_embedding.mean.top1", path)
     _check_categories(data, "pose.per_category", path, ("med_err_deg", "acc_pi6"))
     _check_categories(data, "retrieval.per_category", path, ("top1",))
     for subset in SUBSETS:
         for field in ("n", "pose.mean.med_err_deg", "pose.mean.acc_pi6", "retrieval.mean.top1"):
             _get(data, f"subsets.{subset}.{field}", path)
-    return VariantMetrics(variant, ablation.embedding, ablation.bins, got_dataset, data)
+    return VariantMetrics(variant, row.embedding, row.bins, got_dataset, data)
 
 
-def read_all_eval_metrics(ablations: Mapping[str, Ablation], eval_dir: str | Path,
+def read_all_eval_metrics(variants: Mapping[str, Variant], eval_dir: str | Path,
                           dataset: str | None = None) -> list[VariantMetrics]:
-    """Every variant of ``ablations`` (in params order) from ``eval_dir/<variant>.json``."""
-    return [read_eval_metrics(Path(eval_dir) / f"{name}.json", name, ab, dataset)
-            for name, ab in ablations.items()]
+    """Every variant of ``variants`` (in params order) from ``eval_dir/<variant>.json``."""
+    return [read_eval_metrics(Path(eval_dir) / f"{name}.json", name, row, dataset)
+            for name, row in variants.items()]
 
 
 def read_bin_spacing(bins_dir: str | Path) -> dict[int, float | None]:
@@ -298,7 +298,7 @@ def read_bin_spacing(bins_dir: str | Path) -> dict[int, float | None]:
 
 
 def read_embedding_metrics(embedding_dir: str | Path) -> dict[str, dict[str, float | None]]:
-    """Scalar metrics of each Stage I network in ``embedding_dir/<kind>.json`` (nested keys dotted)."""
+    """Scalar metrics of each Stage I network in ``embedding_dir/<embedding>.json`` (nested keys dotted)."""
     paths = sorted(Path(embedding_dir).glob("*.json"),
                    key=lambda p: (EMBEDDING_KINDS.index(p.stem) if p.stem in EMBEDDING_KINDS
                                   else len(EMBEDDING_KINDS), p.stem))
@@ -457,13 +457,13 @@ def _direction(key: str) -> str | None:
 
 
 def embedding_table(metrics: Mapping[str, Mapping[str, float | None]]) -> Table:
-    """Stage I: the embedding networks' shape and pose metrics on rotated voxels, one row per kind."""
+    """Stage I: the embedding networks' shape and pose metrics on rotated voxels, one row per embedding."""
     extra = sorted({k for m in metrics.values() for k in m} - set(EMBEDDING_COLUMNS))
     keys = [k for k in EMBEDDING_COLUMNS if any(k in m for m in metrics.values())] + extra
     digits = {k: 0 if all(isinstance(m.get(k, 0), int) for m in metrics.values())
               else 2 if k.endswith("deg") else 4 for k in keys}
-    rows = tuple((kind, *(Num(m.get(k), digits[k], _direction(k)) for k in keys))
-                 for kind, m in metrics.items())
+    rows = tuple((embedding, *(Num(m.get(k), digits[k], _direction(k)) for k in keys))
+                 for embedding, m in metrics.items())
     headers = ("Embedding", *keys)
     return Table("embedding",
                  "Stage I embedding networks on randomly rotated voxel models (shape accuracy and "
@@ -471,14 +471,14 @@ def embedding_table(metrics: Mapping[str, Mapping[str, float | None]]) -> Table:
                  headers, tuple(latex_escape(h) for h in headers), rows, ("stage1",) * len(rows))
 
 
-def build_tables(ablations: Mapping[str, Ablation], metrics_dir: str | Path = "metrics",
+def build_tables(variants: Mapping[str, Variant], metrics_dir: str | Path = "metrics",
                  dataset: str | None = None) -> list[Table]:
     """All report tables from ``metrics_dir`` (``eval/``, ``bins/``, ``embedding/``)."""
     metrics_dir = Path(metrics_dir)
-    variants = read_all_eval_metrics(ablations, metrics_dir / "eval", dataset)
+    measured = read_all_eval_metrics(variants, metrics_dir / "eval", dataset)
     spacing = read_bin_spacing(metrics_dir / "bins")
-    return [pose_comparison(variants), retrieval_comparison(variants),
-            pose_ablation(variants, spacing), error_analysis(variants),
+    return [pose_comparison(measured), retrieval_comparison(measured),
+            pose_ablation(measured, spacing), error_analysis(measured),
             embedding_table(read_embedding_metrics(metrics_dir / "embedding"))]
 
 

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from shapepose.atomic import atomic_path
 from shapepose.config import SynthConfig
+from shapepose.data.instances import FLAG_COLUMNS, default_mask
 from shapepose.synth import render
 from shapepose.synth.cad import CadModel, build_database
 from shapepose.synth.scenes import composite_scene, plan_scene, render_scene
@@ -192,10 +193,6 @@ def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir
 # ---------------------------------------------------------------- summary
 
 
-def _clean(obj: dict) -> bool:
-    return not (obj["truncated"] or obj["occluded"] or obj["difficult"])
-
-
 def _histogram_table(title: str, rows: dict[str, np.ndarray], edges: np.ndarray, unit: str) -> list[str]:
     labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(len(edges) - 1)]
     lines = [f"### {title}", "", f"| category | " + " | ".join(f"{lab} {unit}" for lab in labels) + " |",
@@ -217,14 +214,14 @@ def stats_markdown(stats: dict) -> str:
              f"({sum(1 for _, o in objs if o['category'] == 'person')} of other VOC classes: person)."
              " (No timings here: the same seed must give the same file.)", "",
              "## Objects per category and split", "",
-             "| category | train | test | test clean | occluded | truncated | difficult |",
+             "| category | train | test | test default | occluded | truncated | difficult |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for cat in cats + ["all"]:
         sel = [(s, o) for s, o in posed if cat == "all" or o["category"] == cat]
         test = [o for s, o in sel if s == "test"]
         n = max(len(sel), 1)
         lines.append(f"| {cat} | {sum(1 for s, _ in sel if s == 'train')} | {len(test)} | "
-                     f"{sum(1 for o in test if _clean(o))} | "
+                     f"{sum(1 for o in test if bool(default_mask(o)))} | "
                      f"{sum(o['occluded'] for _, o in sel) / n:.2f} | {sum(o['truncated'] for _, o in sel) / n:.2f} | "
                      f"{sum(o['difficult'] for _, o in sel) / n:.2f} |")
     lines += ["", "Occluded / truncated / difficult: fractions of all posed objects of the category.", "",
@@ -242,8 +239,8 @@ def stats_markdown(stats: dict) -> str:
 
 
 def contact_sheet(stats: dict, root: Path, per_category: int = 4, tile: int = 160) -> np.ndarray:
-    """A grid (RGB uint8): per category a few test images with their objects' boxes (green clean,
-    orange truncated/occluded/difficult, grey other classes)."""
+    """A grid (RGB uint8): per category a few test images with their objects' boxes (green: the
+    default set, orange truncated/occluded/difficult, grey other classes)."""
     root = Path(root)
     rows = []
     for cat in stats["categories"]:
@@ -254,7 +251,7 @@ def contact_sheet(stats: dict, root: Path, per_category: int = 4, tile: int = 16
             path = root / "Images" / f"{cat}_{img['source']}" / f"{img['image_id']}.{img['ext']}"
             pic = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
             for o in img["objects"]:
-                colour = (160, 160, 160) if o["azimuth"] is None else ((0, 220, 0) if _clean(o) else (255, 140, 0))
+                colour = (160, 160, 160) if o["azimuth"] is None else ((0, 220, 0) if bool(default_mask(o)) else (255, 140, 0))
                 x1, y1, x2, y2 = o["bbox"]
                 cv2.rectangle(pic, (x1, y1), (x2 - 1, y2 - 1), colour, 2)
             scale = tile / max(pic.shape[:2])
@@ -287,7 +284,7 @@ def flag_counts(stats: dict) -> Counter:
                 counts["other_class"] += 1
                 continue
             counts["posed"] += 1
-            counts["clean"] += _clean(o)
-            for flag in ("truncated", "occluded", "difficult"):
+            counts["default"] += bool(default_mask(o))
+            for flag in FLAG_COLUMNS:
                 counts[flag] += bool(o[flag])
     return counts

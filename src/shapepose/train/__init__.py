@@ -1,1 +1,1 @@
-"""Training runtime shared by both stages: device, precision, seeding, checkpoints, logging."""
+"""Training of both networks: Stage I (embedding), Stage II (regressor) and their per-epoch log."""

@@ -16,32 +16,37 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from shapepose.atomic import atomic_path
+from shapepose.checkpoint import load_checkpoint, resume_path, save_checkpoint, try_resume
 from shapepose.data.voxels import VolumeRotator
 from shapepose.errors import DataError
 from shapepose.geometry.bins import RotationCodec
+from shapepose.geometry.pose_error import ACC_THRESHOLD_DEG, error_cdf, pose_figures
 from shapepose.geometry.rotations import geodesic_deg, random_rotations
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
-from shapepose.train.checkpoint import load_checkpoint, resume_path, save_checkpoint
-from shapepose.train.runtime import autocast
+from shapepose.runtime import autocast
+from shapepose.timing import write_timing
+from shapepose.train.epoch_log import EpochLog
 
+STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
-PI6_DEG = 30.0
 
 
 @dataclass
 class EmbeddingSettings:
     """What a training run depends on (a checkpoint resumes only a run with the same settings)."""
 
-    kind: str
+    embedding: str
     seed: int
     dim: int
     lr: float
@@ -119,8 +124,8 @@ def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: Rotat
                        dtype: torch.dtype | None) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Held-out metrics on rotated volumes, and the per-sample errors behind the figure."""
     out = run_network(model, rotator, ids, R, device, dtype)
-    canonical = run_network(model, rotator, torch.arange(rotator.n_models),
-                            torch.eye(3).expand(rotator.n_models, 3, 3), device, dtype)
+    canonical = run_network(model, rotator, torch.arange(rotator.n_shapes),
+                            torch.eye(3).expand(rotator.n_shapes, 3, 3), device, dtype)
     shape_db = model.shape_vector(canonical["embedding"])
     retrieved = _nearest(model.shape_vector(out["embedding"]), shape_db)
     where = codec.bins.device
@@ -130,61 +135,53 @@ def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: Rotat
     shape_cross = cross_model_pose_errors(model.shape_vector(out["embedding"]), ids, R)
     shuffled = torch.as_tensor(np.random.default_rng(0).permutation(len(R)))
     chance = geodesic_deg(R.double().numpy(), R[shuffled].double().numpy())
+    pose, pose_cross_figures = pose_figures(pose_err), pose_figures(pose_cross)
     metrics = {
         "shape_acc_rotated": float((out["shape_logits"].argmax(1) == ids).float().mean()),
         "shape_retrieval_rotated_top1": float((retrieved == ids).float().mean()),
-        "pose_med_err_deg": float(np.median(pose_err)),
-        "pose_acc_pi6": float(np.mean(pose_err < PI6_DEG)),
-        "pose_vector_cross_model_med_err_deg": float(np.median(pose_cross)),
-        "pose_vector_cross_model_acc_pi6": float(np.mean(pose_cross < PI6_DEG)),
+        "pose_med_err_deg": pose["med_err_deg"],
+        "pose_acc_pi6": pose["acc_pi6"],
+        "pose_vector_cross_model_med_err_deg": pose_cross_figures["med_err_deg"],
+        "pose_vector_cross_model_acc_pi6": pose_cross_figures["acc_pi6"],
         "shape_vector_cross_model_med_err_deg": float(np.median(shape_cross)),
         "random_pair_med_err_deg": float(np.median(chance)),
         "eval_samples": int(len(ids)),
-        "n_shapes": int(rotator.n_models),
+        "n_shapes": int(rotator.n_shapes),
     }
     return metrics, {"pose_vector": pose_cross, "shape_vector": shape_cross, "random pair": chance,
                      "pose head": pose_err}
 
 
-def plot_pose_independence(errors: dict[str, np.ndarray], kind: str, path: str | Path) -> None:
+def pose_independence_figure(errors: dict[str, np.ndarray], embedding: str) -> Figure:
     """CDFs of the cross-model pose retrieval error by pose vector and by shape vector, beside the
-    pose head's error and random pairs."""
-    import matplotlib
+    pose head's error and random pairs.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    Each curve is the exact fraction of errors at or below every whole degree (:func:`error_cdf`),
+    not the raw sorted errors: the pixels then change only when an error crosses a degree, never
+    with the last bits of a float, and the same errors give the same PNG bytes.
+    """
+    fig = Figure(figsize=(5.5, 3.8))
+    ax = fig.add_subplot()
     for label, err in errors.items():
-        x = np.sort(err)
-        ax.plot(x, np.arange(1, len(x) + 1) / len(x), label=f"{label} (median {np.median(x):.0f}°)")
-    ax.axvline(PI6_DEG, color="grey", lw=0.8, ls=":")
+        cdf = error_cdf(err)
+        ax.step(cdf["error_deg"], cdf["fraction"], where="post",
+                label=f"{label} (median {np.median(err):.0f}°)")
+    ax.axvline(ACC_THRESHOLD_DEG, color="grey", lw=0.8, ls=":")
     ax.set_xlim(0, 180)
     ax.set_xlabel("rotation error (degrees)")
     ax.set_ylabel("fraction of rotated volumes")
-    ax.set_title(f"{kind}: pose from the nearest volume of another model", fontsize=9)
+    ax.set_title(f"{embedding}: pose from the nearest volume of another model", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=110, format="png")
-    plt.close(fig)
+    return fig
 
 
-class _Live:
-    """DVCLive logger of the per-epoch values (no report, no dvc.yaml, no experiment)."""
-
-    def __init__(self, directory: str | Path, resume: bool):
-        from dvclive import Live
-
-        self.live = Live(str(directory), resume=resume, dvcyaml=False, save_dvc_exp=False,
-                         report=None)
-
-    def log(self, values: dict[str, float]) -> None:
-        for key, value in values.items():
-            self.live.log_metric(key, value)
-        self.live.next_step()
-
-    def close(self) -> None:
-        self.live.end()
+def write_pose_independence(errors: dict[str, np.ndarray], embedding: str, path: str | Path) -> None:
+    """The figure of :func:`pose_independence_figure` as PNG, atomically, without the matplotlib
+    version in its metadata."""
+    with atomic_path(path) as tmp:
+        pose_independence_figure(errors, embedding).savefig(tmp, format="png", dpi=110,
+                                                            metadata={"Software": None})
 
 
 def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: np.ndarray,
@@ -193,39 +190,35 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
                                                          dict[str, np.ndarray]]:
     """Train (or resume) the embedding network; returns it, its held-out metrics and errors.
 
-    A checkpoint (``checkpoints/train_embedding/<kind>.pt``, outside DVC's outs, which DVC clears
-    before a stage runs) is written after every epoch and resumed from when its settings match; it is
-    removed at the end. ``model_dir/model.pt`` is the final network (weights plus constructor args in ``extra``).
+    A checkpoint (``checkpoints/train_embedding/<embedding>.pt``, outside DVC's outs, which DVC
+    clears before a stage runs) is written after every epoch, with the epochs' logged values, and
+    resumed from when its settings match; it is removed at the end. ``model_dir`` (written as a
+    whole) holds ``model.pt``, the final network (weights plus constructor args in ``extra``);
+    ``live_dir`` the DVCLive log (:class:`EpochLog`). Throughput goes to the timing log only.
     """
-    model_dir = Path(model_dir)
-    n_shapes = rotator.n_models
+    n_shapes = rotator.n_shapes
     torch.manual_seed(settings.seed)
-    model = EmbeddingNet(settings.kind, n_shapes, len(bins), settings.dim).to(device)
+    model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim).to(device)
     model = model.to(memory_format=torch.channels_last_3d)
     optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)
-    checkpoint = resume_path("train_embedding", settings.kind)
-    start = 0
-    if checkpoint.is_file():
-        state = load_checkpoint(checkpoint, map_location=device)
-        if state["extra"].get("fingerprint") == fingerprint:
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
-            start = int(state["epoch"])
-            print(f"train_embedding: resuming {settings.kind} from {checkpoint} at epoch {start}")
-        else:
-            print(f"train_embedding: {checkpoint} is from other settings; starting afresh")
+    checkpoint = resume_path(STAGE, settings.embedding)
+    resumed = try_resume(checkpoint, model, optimizer, fingerprint)
+    start = int(resumed["epoch"]) if resumed else 0
+    log = EpochLog(live_dir, checkpoint.with_suffix(".live"),
+                   resumed["extra"]["history"] if resumed else ())
     eval_ids, eval_R = evaluation_samples(n_shapes, settings.eval_samples, settings.seed)
-    live = _Live(live_dir, resume=start > 0)
     metrics, errors = {}, {}
+    samples_per_s = []
     for epoch in range(start, settings.epochs):
         ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch)
         torch.manual_seed(torch_seed)
         model.train()
         sums = np.zeros(4)
+        tic = time.perf_counter()
         batches = range(0, len(ids), settings.batch_size)
-        for first in tqdm(batches, desc=f"{settings.kind} epoch {epoch + 1}/{settings.epochs}",
+        for first in tqdm(batches, desc=f"{settings.embedding} epoch {epoch + 1}/{settings.epochs}",
                           unit="batch", disable=not os.isatty(2)):
             sl = slice(first, first + settings.batch_size)
             volume = _volumes(rotator, ids[sl], R[sl], device)
@@ -241,20 +234,26 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
             loss.backward()
             optimizer.step()
             sums += len(shape_id) * np.array([loss.item()] + [x.item() for x in losses])
+        samples_per_s.append(len(ids) / (time.perf_counter() - tic))
         means = sums / len(ids)
         metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
-        live.log({"loss": means[0], "shape_loss": means[1], "bin_loss": means[2],
-                  "delta_loss": means[3], **{k: v for k, v in metrics.items()
-                                             if isinstance(v, float)}})
-        save_checkpoint(checkpoint, model, optimizer, epoch + 1, extra={"fingerprint": fingerprint})
-        print(f"train_embedding: {settings.kind} epoch {epoch + 1}: loss {means[0]:.3f}, shape acc "
-              f"{metrics['shape_acc_rotated']:.3f}, retrieval {metrics['shape_retrieval_rotated_top1']:.3f}"
-              f", pose med {metrics['pose_med_err_deg']:.1f} deg")
-    live.close()
+        log.log({"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
+                 "train/delta_r": means[3],
+                 **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
+        save_checkpoint(checkpoint, model, optimizer, epoch + 1,
+                        extra={"fingerprint": fingerprint, "history": log.history})
+        print(f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}, shape "
+              f"acc {metrics['shape_acc_rotated']:.3f}, retrieval "
+              f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
+              f"{metrics['pose_med_err_deg']:.1f} deg")
     if not metrics:  # resumed after the last epoch: evaluate the finished network
         metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
-    save_checkpoint(model_dir / "model.pt", model, None, settings.epochs,
-                    extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
+    with atomic_path(model_dir, directory=True) as tmp:
+        save_checkpoint(tmp / "model.pt", model, None, settings.epochs,
+                        extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
+    log.finish()
+    write_timing(STAGE, settings.embedding, {"samples_per_s": samples_per_s,
+                                             "resumed_after_epoch": start})
     checkpoint.unlink(missing_ok=True)
     return model, metrics, errors
 
@@ -280,18 +279,7 @@ def embed_targets(model: EmbeddingNet, rotator: VolumeRotator, shape_ids: np.nda
     ids = torch.as_tensor(np.asarray(shape_ids, dtype=np.int64))
     R = torch.as_tensor(np.array(rotations, dtype=np.float32))
     targets = run_network(model, rotator, ids, R, device, None, batch_size)["embedding"]
-    n = rotator.n_models
+    n = rotator.n_shapes
     db = run_network(model, rotator, torch.arange(n), torch.eye(3).expand(n, 3, 3), device, None,
                      batch_size)["embedding"]
     return targets.numpy().astype(np.float32), db.numpy().astype(np.float32)
-
-
-def write_targets(directory: str | Path, kind: str, targets: np.ndarray, shape_db: np.ndarray,
-                  retrieval_slice: tuple[int, int]) -> None:
-    """Write targets.npy, shape_db.npy and meta.json into a directory, atomically as a whole."""
-    with atomic_path(directory, directory=True) as tmp:
-        np.save(tmp / "targets.npy", targets)
-        np.save(tmp / "shape_db.npy", shape_db)
-        (tmp / "meta.json").write_text(json.dumps(
-            {"kind": kind, "dim": int(targets.shape[1]), "retrieval_slice": list(retrieval_slice),
-             "n_instances": int(len(targets)), "n_shapes": int(len(shape_db))}, indent=2) + "\n")

@@ -1,9 +1,11 @@
-"""Stage II training: the regression network of one ablation variant (paper §3.2).
+"""Stage II training: the regression network of one variant (paper §3.2).
 
 Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (CE over CAD models)
 + L_bin_r (BCE, soft labels) + L_delta_r (geodesic over activated bins) + L_bin_t (CE over cubes)
 + L_delta_t (Huber on the residual). Box jitter and blur as in the paper; Adam. Validation on a held-
-out part of the training split after every epoch, logged with DVCLive; resumable checkpoints.
+out part of the training split after every epoch, logged with DVCLive (:class:`EpochLog`); resumable
+checkpoints: the augmentation of epoch ``e`` depends on (seed, e) only, so a resumed run ends with
+the weights and logs of an uninterrupted one. Throughput goes to the timing log only.
 """
 
 from __future__ import annotations
@@ -11,56 +13,35 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
-from dvclive import Live
 from tqdm import tqdm
 
 from shapepose import losses
 from shapepose.atomic import atomic_path
+from shapepose.checkpoint import resume_path, save_checkpoint, try_resume
 from shapepose.config import Config, to_dict
 from shapepose.data.augment import (cut_crops, jitter_boxes, normalize, object_boxes, random_blur,
                                     translation_targets)
 from shapepose.data.prepared import Prepared, load_prepared
+from shapepose.data.targets import Targets, read_targets
+from shapepose.decoding import Decoder, decode
 from shapepose.errors import DataError
-from shapepose.evaluation.inference import Decoder, decode
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
+from shapepose.geometry.pose_error import pose_figures
 from shapepose.geometry.rotations import geodesic_deg
+from shapepose.geometry.so3_grid import read_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.train.checkpoint import resume_path, save_checkpoint, try_resume
-from shapepose.train.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
+from shapepose.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
+from shapepose.timing import write_timing
+from shapepose.train.epoch_log import EpochLog
+
+STAGE = "train_regressor"
 
 LOSS_NAMES = ("embed", "cls", "bin_r", "delta_r", "bin_t", "delta_t")
-
-
-@dataclass
-class Targets:
-    """Stage I products for a variant with an embedding."""
-
-    vectors: np.ndarray          # (N_inst, dim) aligned with the instance table
-    shape_db: np.ndarray         # (n_shapes, dim)
-    retrieval_slice: tuple[int, int]
-
-
-def load_targets(targets_dir: Path, n_instances: int, n_shapes: int) -> Targets:
-    """Read ``data/targets/<kind>/`` and check it matches the instance table and CAD database."""
-    meta_path = targets_dir / "meta.json"
-    if not meta_path.is_file():
-        raise DataError(f"{meta_path}: missing: the variant's embedding targets were not produced "
-                        "(is its kind listed in embedding.kinds?)")
-    meta = json.loads(meta_path.read_text())
-    vectors = np.load(targets_dir / "targets.npy")
-    shape_db = np.load(targets_dir / "shape_db.npy")
-    if vectors.shape[0] != n_instances:
-        raise DataError(f"{targets_dir / 'targets.npy'}: {vectors.shape[0]} rows, expected "
-                        f"{n_instances} (one per instance); rerun embed_targets")
-    if shape_db.shape[0] != n_shapes:
-        raise DataError(f"{targets_dir / 'shape_db.npy'}: {shape_db.shape[0]} shapes, expected {n_shapes}")
-    return Targets(vectors.astype(np.float32), shape_db.astype(np.float32), tuple(meta["retrieval_slice"]))
 
 
 def split_train_val(table: pd.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -144,8 +125,7 @@ def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.
         correct.append((pred["shape"] == batch["shape_id"]).cpu().numpy())
     model.train()
     err, ok = np.concatenate(errs), np.concatenate(correct)
-    return {"med_err_deg": float(np.median(err)), "acc_pi6": float(np.mean(err < 30.0)),
-            "top1": float(ok.mean())}
+    return {**pose_figures(err), "top1": float(ok.mean())}
 
 
 def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
@@ -157,23 +137,24 @@ def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
 
 def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Path,
                     targets_root: Path, out_dir: Path, live_dir: Path) -> dict[str, float]:
-    """Train ``variant`` and write ``out_dir`` (model.pt, bins.npy, shape_db.npy, meta.json)."""
-    ablation = cfg.ablations[variant]
+    """Train ``variant`` and write ``out_dir`` (model.pt, bins.npy, shape_db.npy, meta.json) and the
+    DVCLive log ``live_dir``, each as a whole; returns the last validation figures.
+
+    A checkpoint (``checkpoints/train_regressor/<variant>.pt``, outside DVC's outs) is written after
+    every epoch, with the epochs' logged values, and resumed from when the settings and data match.
+    """
+    row = cfg.variants[variant]
     rc = cfg.regressor
-    rng = seed_everything(cfg.seed)
+    seed_everything(cfg.seed)
     set_threads(cfg.device.workers)
     device = select_device()
     dtype = resolve_dtype(cfg.device.precision, device)
     data = load_prepared(prepared_dir)
-    bins_path = bins_dir / f"so3_{ablation.bins}.npy"
-    if not bins_path.is_file():
-        raise DataError(f"{bins_path}: missing: bins={ablation.bins} of variant {variant} were not "
-                        "generated (add it to bins.sizes)")
-    bins = np.load(bins_path)
+    bins = read_bins(bins_dir, row.bins)
     rotation = RotationCodec(bins, cfg.bins.alpha, cfg.bins.beta_deg).to(device)
     targets = None
-    if ablation.embedding != "none":
-        targets = load_targets(targets_root / ablation.embedding, len(data.table), data.n_shapes)
+    if row.embedding != "none":
+        targets = read_targets(targets_root / row.embedding, len(data.table), data.n_shapes)
     dim = targets.vectors.shape[1] if targets is not None else cfg.embedding.dim
     train_rows, val_rows = split_train_val(data.table, rc.val_fraction, cfg.seed)
     if len(train_rows) == 0:
@@ -182,14 +163,16 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     translation = TranslationCodec.fit(translation_targets(data.table.iloc[train_rows],
                                                            boxes[train_rows]),
                                        rc.translation_bins).to(device)
-    spec = RegressorSpec(backbone=rc.backbone, embedding=ablation.embedding, n_shapes=data.n_shapes,
+    spec = RegressorSpec(backbone=rc.backbone, embedding=row.embedding, n_shapes=data.n_shapes,
                          n_bins=rotation.n, n_translation_bins=translation.n, dim=dim)
     model = RegressionNet(spec, rc.pretrained_weights).to(device).to(
         memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=rc.lr)
-    ckpt = resume_path("train_regressor", variant)
+    ckpt = resume_path(STAGE, variant)
     fp = fingerprint(cfg, variant, data)
-    start_epoch = try_resume(ckpt, model, optimizer, fp)
+    resumed = try_resume(ckpt, model, optimizer, fp)
+    start_epoch = int(resumed["epoch"]) if resumed else 0
+    log = EpochLog(live_dir, ckpt.with_suffix(".live"), resumed["extra"]["history"] if resumed else ())
     make = BatchMaker(data, rotation, translation, targets, rc.image_size, rc.jitter, rc.blur_p, device)
     decoder = Decoder(rotation, translation,
                       torch.from_numpy(targets.shape_db).to(device) if targets is not None else None,
@@ -197,38 +180,41 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     steps_per_epoch = int(np.ceil(len(train_rows) / rc.batch_size))
     model.train()
     val: dict[str, float] = {}
-    with Live(str(live_dir), dvcyaml=False, save_dvc_exp=False, resume=start_epoch > 0) as live:
-        for epoch in range(start_epoch, rc.epochs):
-            epoch_rng = np.random.default_rng([cfg.seed, epoch])
-            order = train_rows[epoch_rng.permutation(len(train_rows))]
-            sums = dict.fromkeys(LOSS_NAMES, 0.0)
-            objective = 0.0
-            tic = time.perf_counter()
-            for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
-                             leave=False, mininterval=5):
-                batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
-                with autocast(device, dtype):
-                    out = model(batch["images"])
-                terms = compute_losses(out, batch, targets is not None)
-                loss = total_loss(terms, rc.embed_weight)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                for k, v in terms.items():
-                    sums[k] += float(v.detach())
-                objective += float(loss.detach())
-            images_per_s = len(train_rows) / (time.perf_counter() - tic)
-            for k in LOSS_NAMES:
-                live.log_metric(f"train/{k}", sums[k] / steps_per_epoch)
-            live.log_metric("train/loss", objective / steps_per_epoch)
-            live.log_metric("train/images_per_s", images_per_s)
-            if len(val_rows):
-                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
-                for k, v in val.items():
-                    live.log_metric(f"val/{k}", v)
-            live.next_step()
-            save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp})
+    images_per_s = []
+    for epoch in range(start_epoch, rc.epochs):
+        epoch_rng = np.random.default_rng([cfg.seed, epoch])
+        order = train_rows[epoch_rng.permutation(len(train_rows))]
+        sums = dict.fromkeys(LOSS_NAMES, 0.0)
+        objective = 0.0
+        tic = time.perf_counter()
+        for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
+                         leave=False, mininterval=5):
+            batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
+            with autocast(device, dtype):
+                out = model(batch["images"])
+            terms = compute_losses(out, batch, targets is not None)
+            loss = total_loss(terms, rc.embed_weight)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            for k, v in terms.items():
+                sums[k] += float(v.detach())
+            objective += float(loss.detach())
+        images_per_s.append(len(train_rows) / (time.perf_counter() - tic))
+        values = {f"train/{k}": sums[k] / steps_per_epoch for k in LOSS_NAMES}
+        values["train/loss"] = objective / steps_per_epoch
+        if len(val_rows):
+            val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
+            values.update({f"val/{k}": v for k, v in val.items()})
+        log.log(values)
+        save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
+        print(f"{variant}: epoch {epoch + 1}/{rc.epochs}: loss {values['train/loss']:.3f}"
+              + "".join(f", {k} {v:.3f}" for k, v in val.items()))
+    if resumed and not val and len(val_rows):  # resumed after the last epoch
+        val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
     write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
+    log.finish()
+    write_timing(STAGE, variant, {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
     ckpt.unlink(missing_ok=True)
     return val
 

@@ -1,0 +1,53 @@
+"""Imports only run downward: plumbing, then geometry and data, then the networks and what both
+training and evaluation share (decoding, checkpoints, runtime), then training and evaluation side by
+side, then reporting and the command line. Within a level a module imports only from its own package.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from import_graph import imported_modules, module_name, project_modules
+
+LEVELS: tuple[tuple[str, ...], ...] = (
+    ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories"),
+    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.geometry"),
+    ("shapepose.data",),
+    ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
+     "shapepose.checkpoint", "shapepose.runtime"),
+    ("shapepose.train", "shapepose.evaluation"),
+    ("shapepose.reporting", "shapepose.cli"),
+)
+
+
+def _unit(name: str) -> str:
+    """The entry of LEVELS that module ``name`` belongs to (its package, or itself)."""
+    units = [u for level in LEVELS for u in level if name == u or name.startswith(u + ".")]
+    assert units, f"{name} is in no level of LEVELS: add it"
+    return max(units, key=len)
+
+
+def _level(name: str) -> int:
+    unit = _unit(name)
+    return next(k for k, level in enumerate(LEVELS) if unit in level)
+
+
+MODULES = {module_name(path): path for path in project_modules()}
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_imports_run_downward(name: str) -> None:
+    for target in sorted(imported_modules(MODULES[name])):
+        if _unit(target) == _unit(name):
+            continue
+        assert _level(target) < _level(name), (
+            f"{name} (level {_level(name)}) imports {target} (level {_level(target)}): "
+            "a module imports only from lower levels or its own package")
+
+
+def test_training_and_evaluation_do_not_lean_on_each_other() -> None:
+    for name, path in MODULES.items():
+        for other, forbidden in (("shapepose.train", "shapepose.evaluation"),
+                                 ("shapepose.evaluation", "shapepose.train")):
+            if _unit(name) == other:
+                assert not [t for t in imported_modules(path) if _unit(t) == forbidden], name

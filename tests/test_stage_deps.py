@@ -1,0 +1,86 @@
+"""dvc.yaml lists, for every stage, exactly the project source files its script runs.
+
+A stage that misses a file it imports is called current by ``dvc status`` after that file changed;
+a stage that lists a file it does not import reruns for nothing. The import graph is read with
+``ast`` from each stage script through ``src/shapepose`` (``tests/import_graph.py``).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import yaml
+
+from import_graph import ROOT, SRC, files_run_by
+
+# Imported by stages, but no byte of any output depends on them.
+EXEMPT = {
+    "src/shapepose/__init__.py": "the package docstring and its version string",
+    "src/shapepose/errors.py": "error types and the wrapper that prints them: no output depends on it",
+    "src/shapepose/timing.py": "writes only the git-ignored timing log, nothing DVC tracks",
+}
+
+
+def _runs_nothing(path: Path) -> bool:
+    """A package ``__init__.py`` that holds a docstring at most."""
+    body = ast.parse(path.read_text()).body
+    return path.name == "__init__.py" and all(
+        isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) for node in body)
+
+
+def _stages() -> dict[str, dict]:
+    """Stage name -> its definition (the ``do`` block of a foreach stage)."""
+    raw = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    return {name: stage.get("do", stage) for name, stage in raw.items()}
+
+
+def _needed(script: Path) -> set[str]:
+    return {p.relative_to(ROOT).as_posix() for p in files_run_by(script)
+            if not _runs_nothing(p) and p.relative_to(ROOT).as_posix() not in EXEMPT}
+
+
+def _listed(deps: list[str]) -> dict[str, set[str]]:
+    """Each listed ``src/`` dep -> the module files it covers (a folder covers its modules)."""
+    covered = {}
+    for dep in deps:
+        if not dep.startswith("src/"):
+            continue
+        path = ROOT / dep
+        assert path.exists(), f"dvc.yaml lists {dep}, which does not exist"
+        files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+        covered[dep] = {f.relative_to(ROOT).as_posix() for f in files if not _runs_nothing(f)}
+    return covered
+
+
+STAGES = _stages()
+
+
+@pytest.mark.parametrize("name", sorted(STAGES))
+def test_stage_lists_every_source_file_its_script_imports(name: str) -> None:
+    stage = STAGES[name]
+    script = stage["cmd"].split()[1]
+    assert stage["cmd"].startswith("python stages/") and script in stage["deps"], (
+        f"{name}: its script {script} must be its first dep")
+    listed = _listed(stage["deps"])
+    needed = _needed(ROOT / script)
+    missing = needed - set().union(*listed.values())
+    assert not missing, f"{name}: add to its deps in dvc.yaml: {sorted(missing)}"
+    unused = {dep: sorted(files - needed) for dep, files in listed.items() if files - needed}
+    assert not unused, f"{name}: lists source files its script does not run: {unused}"
+
+
+def test_the_graph_reader_sees_lazy_and_package_imports(tmp_path: Path) -> None:
+    """The reader follows imports inside functions and runs packages' __init__ files."""
+    script = tmp_path / "stage.py"
+    script.write_text("def main():\n    from shapepose.synth.render import overlay\n")
+    files = {p.relative_to(SRC).as_posix() for p in files_run_by(script)}
+    assert {"shapepose/synth/render.py", "shapepose/synth/__init__.py",
+            "shapepose/geometry/camera.py", "shapepose/geometry/rotations.py"} <= files
+    assert "shapepose/synth/cad.py" not in files
+
+
+def test_exemptions_are_real_files() -> None:
+    for path in EXEMPT:
+        assert (ROOT / path).is_file(), path

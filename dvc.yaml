@@ -99,6 +99,7 @@ stages:
         - src/shapepose/models/embedding.py
         - src/shapepose/train/embedding.py
         - src/shapepose/train/epoch_log.py
+        - src/shapepose/train/schedule.py
         - src/shapepose/checkpoint.py
         - src/shapepose/runtime.py
         - src/shapepose/losses.py
@@ -114,6 +115,7 @@ stages:
         - embedding
         - bins.alpha
         - bins.beta_deg
+        - bins.bce_reduction
         - device
       outs:
         - models/embedding/${item}
@@ -138,6 +140,7 @@ stages:
         - src/shapepose/models/embedding.py
         - src/shapepose/train/embedding.py
         - src/shapepose/train/epoch_log.py
+        - src/shapepose/train/schedule.py
         - src/shapepose/checkpoint.py
         - src/shapepose/runtime.py
         - src/shapepose/losses.py
@@ -156,6 +159,48 @@ stages:
       outs:
         - data/targets/${item}
 
+  pretrain:
+    cmd: python stages/pretrain.py
+    deps:
+      - stages/pretrain.py
+      - src/shapepose/config.py
+      - src/shapepose/categories.py
+      - src/shapepose/atomic.py
+      - src/shapepose/models/regression.py
+      - src/shapepose/train/pretrain.py
+      - src/shapepose/train/batches.py
+      - src/shapepose/train/epoch_log.py
+      - src/shapepose/train/schedule.py
+      - src/shapepose/checkpoint.py
+      - src/shapepose/runtime.py
+      - src/shapepose/losses.py
+      - src/shapepose/geometry/bins.py
+      - src/shapepose/geometry/camera.py
+      - src/shapepose/geometry/rotations.py
+      - src/shapepose/geometry/so3_grid.py
+      - src/shapepose/data/augment.py
+      - src/shapepose/data/instances.py
+      - src/shapepose/data/prepared.py
+      - src/shapepose/data/targets.py
+      - data/prepared/instances.parquet
+      - data/prepared/crops.npy
+      - data/prepared/cad
+    params:
+      - seed
+      - pretrain
+      - regressor.backbone
+      - regressor.image_size
+      - regressor.jitter
+      - regressor.blur_p
+      - regressor.val_fraction
+      - regressor.pretrained_weights
+      - device
+    outs:
+      - models/pretrain
+    plots:
+      - metrics/train/pretrain:
+          cache: false
+
   train_regressor:
     foreach: ${variants}
     do:
@@ -167,6 +212,9 @@ stages:
         - src/shapepose/atomic.py
         - src/shapepose/models/regression.py
         - src/shapepose/train/regressor.py
+        - src/shapepose/train/batches.py
+        - src/shapepose/train/pretrain.py
+        - src/shapepose/train/schedule.py
         - src/shapepose/train/epoch_log.py
         - src/shapepose/checkpoint.py
         - src/shapepose/runtime.py
@@ -182,14 +230,17 @@ stages:
         - data/prepared/cad
         - data/bins/so3_${item.bins}.npy
         - data/targets
+        - models/pretrain
       params:
         - seed
         - variants.${key}
         - regressor
+        - pretrain.epochs
         - prepare
         - embedding.dim
         - bins.alpha
         - bins.beta_deg
+        - bins.bce_reduction
         - device
       outs:
         - models/regressor/${key}

@@ -9,6 +9,7 @@ bins:
   method: hopf
   alpha: 0.5
   beta_deg: null
+  bce_reduction: sum
 voxelize:
   resolution: 32
 embedding:
@@ -17,11 +18,20 @@ embedding:
   - entangled
   dim: 1024
   bins: 32
-  lr: 0.001
+  lr: 0.003
+  schedule: onecycle
+  weight_decay: 0.0
+  dropout: false
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64
   eval_samples: 2000
+pretrain:
+  epochs: 4
+  batch_size: 64
+  lr: 0.002
+  schedule: onecycle
+  weight_decay: 0.05
 variants:
   noemb-b1:
     embedding: none
@@ -45,16 +55,24 @@ variants:
     embedding: disentangled
     bins: 32
 regressor:
-  lr: 0.001
+  lr: 0.002
   jitter: 0.05
   blur_p: 0.2
   val_fraction: 0.1
   translation_bins: 3
   pretrained_weights: null
-  embed_weight: 10.0
+  schedule: onecycle
+  weight_decay: 0.05
+  loss_weights:
+    embed: 10.0
+    cls: 1.0
+    bin_r: 1.0
+    delta_r: 1.0
+    bin_t: 1.0
+    delta_t: 1.0
   backbone: resnet10
   image_size: 64
-  epochs: 15
+  epochs: 2
   batch_size: 64
 report:
   qualitative_variant: full-b32

@@ -13,6 +13,7 @@ bins:
   method: hopf
   alpha: 0.5          # soft label of the bins within beta of the ground truth (nearest bin gets 1)
   beta_deg: null      # null: the grid's mean nearest-neighbour spacing
+  bce_reduction: mean # bin BCE over the N bins: mean (paper Eq. 2) | sum (each bin weighs the same)
 
 voxelize:
   resolution: 32
@@ -24,6 +25,19 @@ embedding:
   dim: 1024           # disentangled: 512 shape + 512 pose; entangled: one 1024 vector
   bins: 32
   lr: 1.0e-4
+  schedule: constant  # constant (the paper) | onecycle (shapepose.train.schedule)
+  weight_decay: 0.0   # AdamW's decoupled decay; 0 = the paper's Adam
+  dropout: true       # VoxNet's dropout (0.2, 0.3) in the trunk
+
+# The shared initialisation of the regression backbone (`pretrain`): CAD-model classification on
+# the training images, standing in for ImageNet pretraining; 0 epochs = none (the paper starts from
+# ImageNet weights: regressor.pretrained_weights).
+pretrain:
+  epochs: 0
+  batch_size: 64
+  lr: 1.0e-4
+  schedule: constant
+  weight_decay: 0.0
 
 # The Stage II variants (the rows of the paper's ablation study): one `train_regressor@<variant>` and
 # `evaluate@<variant>` per row. embedding: none (no embedding loss) | entangled | disentangled.
@@ -44,7 +58,10 @@ regressor:
   val_fraction: 0.1   # held out of the training split for per-epoch validation
   translation_bins: 3 # cubes per axis
   pretrained_weights: null  # a local torchvision state_dict file (ImageNet), or null
-  embed_weight: 1.0   # weight of L_embed (the paper sums the six losses unweighted: 1)
+  schedule: constant
+  weight_decay: 0.0
+  # Weights of the six loss terms (the paper sums them unweighted: all 1).
+  loss_weights: {embed: 1.0, cls: 1.0, bin_r: 1.0, delta_r: 1.0, bin_t: 1.0, delta_t: 1.0}
 
 report:
   qualitative_variant: full-b32

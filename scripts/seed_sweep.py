@@ -51,7 +51,7 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
         return cached["metrics"]
     model_dir = root / str(seed) / "models" / variant
     train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
-                    model_dir, root / str(seed) / "live" / variant)
+                    Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant)
     device = select_device()
     _, metrics = evaluate_variant(load_regressor(model_dir, device), data,
                                   list(cfg.data.categories), cfg.regressor.batch_size,

@@ -33,7 +33,9 @@ def main() -> None:
                                  epochs=e.epochs, samples_per_epoch=e.samples_per_epoch,
                                  batch_size=e.batch_size, eval_samples=e.eval_samples,
                                  alpha=cfg.bins.alpha, beta_deg=cfg.bins.beta_deg,
-                                 precision=cfg.device.precision)
+                                 precision=cfg.device.precision, schedule=e.schedule,
+                                 weight_decay=e.weight_decay, dropout=e.dropout,
+                                 bce_reduction=cfg.bins.bce_reduction)
     _, metrics, errors = train_embedding(settings, rotator, bins, f"models/embedding/{embedding}",
                                          f"metrics/train/embedding/{embedding}", device,
                                          resolve_dtype(cfg.device.precision, device))

@@ -18,7 +18,7 @@ def main() -> None:
     variant_of(cfg, args.variant)
     val = train_regressor(cfg, args.variant, prepared_dir=Path("data/prepared"),
                           bins_dir=Path("data/bins"), targets_root=Path("data/targets"),
-                          out_dir=Path("models/regressor") / args.variant,
+                          pretrain_dir=Path("models/pretrain"), out_dir=Path("models/regressor") / args.variant,
                           live_dir=Path("metrics/train/regressor") / args.variant)
     print(f"{args.variant}: validation {val}")
 

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
+from shapepose.config import LossWeights
 from shapepose.data.augment import cut_crops, jitter_boxes, object_boxes, translation_targets
 from shapepose.decoding import Decoder, decode
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
+from shapepose.losses import rotation_bin_loss
 from shapepose.models.regression import RegressionNet, RegressorSpec
 from shapepose.train.regressor import total_loss
 
@@ -111,8 +115,18 @@ def test_decoding_perfect_outputs_recovers_pose_and_shape() -> None:
     assert torch.equal(pred["shape"], shapes)
 
 
-def test_embed_weight_scales_only_the_embedding_term() -> None:
-    terms = {"embed": torch.tensor(2.0), "cls": torch.tensor(3.0), "bin_r": torch.tensor(0.5)}
-    assert float(total_loss(terms, 1.0)) == pytest.approx(5.5)
-    assert float(total_loss(terms, 10.0)) == pytest.approx(23.5)
-    assert float(total_loss({**terms, "embed": torch.tensor(0.0)}, 10.0)) == pytest.approx(3.5)
+def test_loss_weights_scale_their_own_terms() -> None:
+    terms = {"embed": torch.tensor(2.0), "cls": torch.tensor(3.0), "bin_r": torch.tensor(0.5),
+             "delta_r": torch.tensor(0.25), "bin_t": torch.tensor(1.0), "delta_t": torch.tensor(0.125)}
+    ones = LossWeights(1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    assert float(total_loss(terms, ones)) == pytest.approx(6.875)
+    assert float(total_loss(terms, dataclasses.replace(ones, embed=10.0))) == pytest.approx(24.875)
+    assert float(total_loss(terms, dataclasses.replace(ones, bin_r=32.0, bin_t=0.0))) == pytest.approx(21.375)
+
+
+def test_bin_loss_sum_is_n_times_the_mean() -> None:
+    logits, labels = torch.randn(5, 32), (torch.rand(5, 32) > 0.8).float()
+    mean, total = rotation_bin_loss(logits, labels, "mean"), rotation_bin_loss(logits, labels, "sum")
+    assert float(total) == pytest.approx(32 * float(mean), rel=1e-6)
+    with pytest.raises(ValueError, match="reduction"):
+        rotation_bin_loss(logits, labels, "max")

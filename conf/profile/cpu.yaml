@@ -4,5 +4,9 @@ profile: cpu
 device: {precision: bf16, workers: 2}
 synth: {train_images: 2400, test_images: 900, width: 320, height: 240, max_objects: 3, cad_scale: 1}
 prepare: {crop_size: 80, crop_margin: 0.15}
-embedding: {epochs: 10, samples_per_epoch: 5000, batch_size: 64, eval_samples: 2000, lr: 1.0e-3}
-regressor: {backbone: resnet10, image_size: 64, epochs: 15, batch_size: 64, lr: 1.0e-3, embed_weight: 10.0}
+bins: {bce_reduction: sum}
+embedding: {epochs: 10, samples_per_epoch: 5000, batch_size: 64, eval_samples: 2000, lr: 3.0e-3,
+            schedule: onecycle, dropout: false}
+pretrain: {epochs: 4, batch_size: 64, lr: 2.0e-3, schedule: onecycle, weight_decay: 0.05}
+regressor: {backbone: resnet10, image_size: 64, epochs: 2, batch_size: 64, lr: 2.0e-3, schedule: onecycle,
+            weight_decay: 0.05, loss_weights: {embed: 10.0}}

@@ -24,6 +24,8 @@ EMBEDDING_KINDS = ("disentangled", "entangled")
 VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
 BACKBONES = ("resnet10", "resnet18", "resnet34", "resnet50")
 PRECISIONS = ("fp32", "bf16", "auto")
+SCHEDULES = ("constant", "onecycle")        # shapepose.train.schedule
+BCE_REDUCTIONS = ("mean", "sum")            # shapepose.losses.rotation_bin_loss
 
 
 @dataclass
@@ -61,6 +63,7 @@ class BinsConfig:
     method: str = MISSING
     alpha: float = MISSING
     beta_deg: Optional[float] = MISSING
+    bce_reduction: str = MISSING
 
 
 @dataclass
@@ -78,6 +81,33 @@ class EmbeddingConfig:
     samples_per_epoch: int = MISSING
     batch_size: int = MISSING
     eval_samples: int = MISSING
+    schedule: str = MISSING
+    weight_decay: float = MISSING
+    dropout: bool = MISSING
+
+
+@dataclass
+class PretrainConfig:
+    """The shared initialisation of the regression backbone (CAD-model classification); 0 epochs:
+    none, the regressors start from ``regressor.pretrained_weights`` or from scratch."""
+
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    schedule: str = MISSING
+    weight_decay: float = MISSING
+
+
+@dataclass
+class LossWeights:
+    """Weights of the six Stage II loss terms (the paper sums them unweighted: all 1)."""
+
+    embed: float = MISSING
+    cls: float = MISSING
+    bin_r: float = MISSING
+    delta_r: float = MISSING
+    bin_t: float = MISSING
+    delta_t: float = MISSING
 
 
 @dataclass
@@ -92,7 +122,9 @@ class RegressorConfig:
     val_fraction: float = MISSING
     translation_bins: int = MISSING
     pretrained_weights: Optional[str] = MISSING
-    embed_weight: float = MISSING
+    schedule: str = MISSING
+    weight_decay: float = MISSING
+    loss_weights: LossWeights = field(default_factory=LossWeights)
 
 
 @dataclass
@@ -119,6 +151,7 @@ class Config:
     bins: BinsConfig = field(default_factory=BinsConfig)
     voxelize: VoxelizeConfig = field(default_factory=VoxelizeConfig)
     embedding: EmbeddingConfig = field(default_factory=EmbeddingConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     regressor: RegressorConfig = field(default_factory=RegressorConfig)
     variants: dict[str, Variant] = MISSING
     report: ReportConfig = field(default_factory=ReportConfig)
@@ -150,6 +183,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     _check(0 <= cfg.bins.alpha <= 1, "bins.alpha", "in [0, 1]", cfg.bins.alpha)
     _check(cfg.bins.beta_deg is None or cfg.bins.beta_deg > 0, "bins.beta_deg", "null or > 0",
            cfg.bins.beta_deg)
+    _check(cfg.bins.bce_reduction in BCE_REDUCTIONS, "bins.bce_reduction", f"one of {BCE_REDUCTIONS}",
+           cfg.bins.bce_reduction)
     _check(cfg.voxelize.resolution == 32, "voxelize.resolution",
            "32 (the embedding network's input size)", cfg.voxelize.resolution)
     _check(all(k in EMBEDDING_KINDS for k in cfg.embedding.kinds), "embedding.kinds",
@@ -159,13 +194,20 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     _check(cfg.embedding.bins in cfg.bins.sizes, "embedding.bins",
            f"one of bins.sizes {list(cfg.bins.sizes)}", cfg.embedding.bins)
     for section, names in (("embedding", ("epochs", "samples_per_epoch", "batch_size", "eval_samples")),
+                           ("pretrain", ("batch_size",)),
                            ("regressor", ("image_size", "epochs", "batch_size", "translation_bins"))):
         for name in names:
             value = getattr(getattr(cfg, section), name)
             _check(value >= 1, f"{section}.{name}", ">= 1", value)
-    for section in ("embedding", "regressor"):
-        lr = getattr(cfg, section).lr
-        _check(lr > 0, f"{section}.lr", "> 0", lr)
+    _check(cfg.pretrain.epochs >= 0, "pretrain.epochs", ">= 0 (0: no shared initialisation)",
+           cfg.pretrain.epochs)
+    for section in ("embedding", "pretrain", "regressor"):
+        part = getattr(cfg, section)
+        _check(part.lr > 0, f"{section}.lr", "> 0", part.lr)
+        _check(part.schedule in SCHEDULES, f"{section}.schedule", f"one of {SCHEDULES}", part.schedule)
+        _check(part.weight_decay >= 0, f"{section}.weight_decay", ">= 0", part.weight_decay)
+    for name, weight in dataclasses.asdict(cfg.regressor.loss_weights).items():
+        _check(weight >= 0, f"regressor.loss_weights.{name}", ">= 0", weight)
     r = cfg.regressor
     _check(r.backbone in BACKBONES, "regressor.backbone", f"one of {BACKBONES}", r.backbone)
     _check(0 <= r.jitter < 0.5, "regressor.jitter", "in [0, 0.5)", r.jitter)

@@ -32,11 +32,19 @@ def _fp32(fn: F_) -> F_:
     return wrapper  # type: ignore[return-value]
 
 
+BCE_REDUCTIONS = ("mean", "sum")
+
+
 @_fp32
-def rotation_bin_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    """Binary cross-entropy of the bin logits ``(B, N)`` against soft labels ``(B, N)`` (paper
-    Eq. 2), mean over B and N."""
-    return F.binary_cross_entropy_with_logits(logits.float(), labels.float())
+def rotation_bin_loss(logits: torch.Tensor, labels: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Binary cross-entropy of the bin logits ``(B, N)`` against soft labels ``(B, N)``, mean over
+    B; over the N bins the mean (``reduction="mean"``, paper Eq. 2's 1/N) or the sum (``"sum"``:
+    every bin's classifier weighs the same whatever N, so the term does not shrink next to the
+    other losses as N grows)."""
+    if reduction not in BCE_REDUCTIONS:
+        raise ValueError(f"reduction must be one of {BCE_REDUCTIONS}, got {reduction!r}")
+    loss = F.binary_cross_entropy_with_logits(logits.float(), labels.float())
+    return loss * logits.shape[1] if reduction == "sum" else loss
 
 
 @_fp32

@@ -18,17 +18,21 @@ TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-po
 class EmbeddingNet(nn.Module):
     """VoxNet trunk -> ``dim`` embedding -> shape logits, N bin logits and N 6D deltas."""
 
-    def __init__(self, embedding: str, n_shapes: int, n_bins: int, dim: int = 1024):
+    def __init__(self, embedding: str, n_shapes: int, n_bins: int, dim: int = 1024,
+                 dropout: bool = True):
+        """``dropout``: VoxNet's dropout after each block (0.2, 0.3); without it the same trunk
+        learns pose faster from the endless online rotations, which cannot be overfitted."""
         super().__init__()
         if embedding not in EMBEDDING_KINDS:
             raise ValueError(f"embedding must be one of {EMBEDDING_KINDS}, got {embedding!r}")
         if dim < 2 or dim % 2:
             raise ValueError(f"embedding dim must be an even number >= 2, got {dim}")
         self.embedding, self.n_shapes, self.n_bins, self.dim = embedding, n_shapes, n_bins, dim
+        self.dropout = bool(dropout)
         self.trunk = nn.Sequential(
-            nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2),
+            nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
-            nn.MaxPool3d(2), nn.Dropout(0.3),
+            nn.MaxPool3d(2), nn.Dropout(0.3 * dropout),
             nn.Flatten(), nn.Linear(TRUNK_FEATURES, dim),
         )
         head_in = dim // 2 if embedding == "disentangled" else dim
@@ -38,7 +42,8 @@ class EmbeddingNet(nn.Module):
 
     def constructor_args(self) -> dict:
         """The arguments that rebuild this network (stored with its weights)."""
-        return {"embedding": self.embedding, "n_shapes": self.n_shapes, "n_bins": self.n_bins, "dim": self.dim}
+        return {"embedding": self.embedding, "n_shapes": self.n_shapes, "n_bins": self.n_bins,
+                "dim": self.dim, "dropout": self.dropout}
 
     def embed(self, volume: torch.Tensor) -> torch.Tensor:
         """(B,1,32,32,32) occupancy -> (B, dim) embedding."""

@@ -3,8 +3,10 @@ evaluation, and the target embeddings that Stage II regresses.
 
 Every sample is a CAD model (balanced over models) rotated by a rotation drawn uniformly on SO(3);
 the volumes are made on the fly by :class:`shapepose.data.voxels.VolumeRotator`, so training never
-waits for data. Loss = shape cross-entropy + rotation bin BCE + rotation delta geodesic (the bin and
-delta targets from :class:`shapepose.geometry.bins.RotationCodec`).
+waits for data. Loss = shape cross-entropy + rotation bin BCE (mean or sum over the bins) + rotation
+delta geodesic (the bin and delta targets from :class:`shapepose.geometry.bins.RotationCodec`);
+AdamW with a constant or one-cycle learning rate (:mod:`shapepose.train.schedule`). The volumes stay
+in the default memory layout: channels-last-3d was measured slower for this trunk on CPU.
 
 Reproducibility: the samples and the dropout of epoch ``e`` depend on (seed, e) only, so a run
 resumed from its checkpoint ends with the same weights as an uninterrupted one; the evaluation set is
@@ -37,6 +39,7 @@ from shapepose.models.embedding import EmbeddingNet
 from shapepose.runtime import autocast
 from shapepose.timing import write_timing
 from shapepose.train.epoch_log import EpochLog
+from shapepose.train.schedule import learning_rate, make_optimizer, set_learning_rate
 
 STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
@@ -57,6 +60,10 @@ class EmbeddingSettings:
     alpha: float
     beta_deg: float | None
     precision: str
+    schedule: str
+    weight_decay: float
+    dropout: bool
+    bce_reduction: str
 
     def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
         payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
@@ -82,7 +89,7 @@ def evaluation_samples(n_shapes: int, count: int, seed: int) -> tuple[torch.Tens
 
 def _volumes(rotator: VolumeRotator, ids: torch.Tensor, R: torch.Tensor,
              device: torch.device) -> torch.Tensor:
-    return rotator(ids, R).to(device).contiguous(memory_format=torch.channels_last_3d)
+    return rotator(ids, R).to(device).contiguous()
 
 
 @torch.no_grad()
@@ -198,9 +205,9 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     """
     n_shapes = rotator.n_shapes
     torch.manual_seed(settings.seed)
-    model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim).to(device)
-    model = model.to(memory_format=torch.channels_last_3d)
-    optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim,
+                         settings.dropout).to(device)
+    optimizer = make_optimizer(model, settings.lr, settings.weight_decay)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)
     checkpoint = resume_path(STAGE, settings.embedding)
@@ -211,15 +218,18 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     eval_ids, eval_R = evaluation_samples(n_shapes, settings.eval_samples, settings.seed)
     metrics, errors = {}, {}
     samples_per_s = []
+    batches = range(0, settings.samples_per_epoch, settings.batch_size)
+    total_steps = settings.epochs * len(batches)
     for epoch in range(start, settings.epochs):
         ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch)
         torch.manual_seed(torch_seed)
         model.train()
         sums = np.zeros(4)
         tic = time.perf_counter()
-        batches = range(0, len(ids), settings.batch_size)
-        for first in tqdm(batches, desc=f"{settings.embedding} epoch {epoch + 1}/{settings.epochs}",
-                          unit="batch", disable=not os.isatty(2)):
+        for step, first in enumerate(tqdm(batches, desc=f"{settings.embedding} epoch {epoch + 1}/"
+                                          f"{settings.epochs}", unit="batch", disable=not os.isatty(2))):
+            set_learning_rate(optimizer, learning_rate(settings.schedule, epoch * len(batches) + step,
+                                                       total_steps, settings.lr))
             sl = slice(first, first + settings.batch_size)
             volume = _volumes(rotator, ids[sl], R[sl], device)
             shape_id, rot = ids[sl].to(device), R[sl].to(device)
@@ -227,7 +237,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
             with autocast(device, dtype):
                 out = model(volume)
             losses = (shape_loss(out["shape_logits"], shape_id),
-                      rotation_bin_loss(out["bin_logits"], labels),
+                      rotation_bin_loss(out["bin_logits"], labels, settings.bce_reduction),
                       rotation_delta_loss(out["sixd"], deltas, labels))
             loss = losses[0] + losses[1] + losses[2]
             optimizer.zero_grad(set_to_none=True)

@@ -2,10 +2,13 @@
 
 Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (CE over CAD models)
 + L_bin_r (BCE, soft labels) + L_delta_r (geodesic over activated bins) + L_bin_t (CE over cubes)
-+ L_delta_t (Huber on the residual). Box jitter and blur as in the paper; Adam. Validation on a held-
-out part of the training split after every epoch, logged with DVCLive (:class:`EpochLog`); resumable
-checkpoints: the augmentation of epoch ``e`` depends on (seed, e) only, so a resumed run ends with
-the weights and logs of an uninterrupted one. Throughput goes to the timing log only.
++ L_delta_t (Huber on the residual), each term weighted by ``regressor.loss_weights`` (the paper: all
+1). Box jitter and blur as in the paper; AdamW with a constant or one-cycle learning rate
+(:mod:`shapepose.train.schedule`), the backbone initialised from the shared ``pretrain`` stage when
+it ran. Validation on a held-out part of the training split after every epoch, logged with DVCLive
+(:class:`EpochLog`); resumable checkpoints: the augmentation of epoch ``e`` depends on (seed, e)
+only, so a resumed run ends with the weights and logs of an uninterrupted one. Throughput goes to
+the timing log only.
 """
 
 from __future__ import annotations
@@ -16,16 +19,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from tqdm import tqdm
 
 from shapepose import losses
 from shapepose.atomic import atomic_path
 from shapepose.checkpoint import resume_path, save_checkpoint, try_resume
-from shapepose.config import Config, to_dict
-from shapepose.data.augment import (cut_crops, jitter_boxes, normalize, object_boxes, random_blur,
-                                    translation_targets)
+from shapepose.config import Config, LossWeights, to_dict
+from shapepose.data.augment import object_boxes, translation_targets
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.data.targets import Targets, read_targets
 from shapepose.decoding import Decoder, decode
@@ -37,59 +38,18 @@ from shapepose.geometry.so3_grid import read_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
 from shapepose.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
 from shapepose.timing import write_timing
+from shapepose.train.batches import BatchMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
+from shapepose.train.pretrain import load_pretrained_backbone
+from shapepose.train.schedule import learning_rate, make_optimizer, set_learning_rate
 
 STAGE = "train_regressor"
 
 LOSS_NAMES = ("embed", "cls", "bin_r", "delta_r", "bin_t", "delta_t")
 
 
-def split_train_val(table: pd.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row indices of the training split, divided by image (no image on both sides)."""
-    train_rows = np.flatnonzero((table["split"] == "train").to_numpy())
-    images = np.array(sorted(table["image_path"].iloc[train_rows].unique()))
-    rng = np.random.default_rng([seed, 7])
-    val_images = set(images[rng.permutation(len(images))[: max(1, int(round(fraction * len(images))))]])
-    is_val = table["image_path"].iloc[train_rows].isin(val_images).to_numpy()
-    return train_rows[~is_val], train_rows[is_val]
-
-
-class BatchMaker:
-    """Network inputs and targets for rows of the instance table, with or without augmentation."""
-
-    def __init__(self, data: Prepared, rotation: RotationCodec, translation: TranslationCodec,
-                 targets: Targets | None, image_size: int, jitter: float, blur_p: float,
-                 device: torch.device) -> None:
-        self.data, self.rotation, self.translation = data, rotation, translation
-        self.targets, self.size, self.jitter, self.blur_p = targets, image_size, jitter, blur_p
-        self.device = device
-        self.boxes = object_boxes(data.table)
-
-    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None) -> dict[str, torch.Tensor]:
-        df = self.data.table.iloc[rows]
-        boxes = self.boxes[rows]
-        if rng is not None:
-            boxes = jitter_boxes(df, boxes, self.jitter, rng)
-        images = cut_crops(self.data.crops[rows], self.data.cache_boxes[rows], boxes, self.size)
-        if rng is not None:
-            images = random_blur(images, self.blur_p, rng)
-        R = torch.from_numpy(self.data.rotations(rows)).float().to(self.device)
-        labels, deltas = self.rotation.encode(R)
-        t = torch.from_numpy(translation_targets(df, boxes)).to(self.device)
-        t_index, t_residual = self.translation.encode(t)
-        batch = {
-            "images": normalize(images).to(self.device).contiguous(
-                memory_format=torch.channels_last),
-            "R": R, "labels": labels, "deltas": deltas, "t_index": t_index, "t_residual": t_residual,
-            "t": t, "shape_id": torch.tensor(df["shape_id"].to_numpy(np.int64)).to(self.device),
-        }
-        if self.targets is not None:
-            batch["target"] = torch.from_numpy(self.targets.vectors[rows]).to(self.device)
-        return batch
-
-
 def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
-                   use_embedding: bool) -> dict[str, torch.Tensor]:
+                   use_embedding: bool, bce_reduction: str = "mean") -> dict[str, torch.Tensor]:
     """The six loss terms (``embed`` is zero for variants without an embedding)."""
     t_ce, t_huber = losses.translation_losses(out["t_logits"], out["t_residual"], batch["t_index"],
                                               batch["t_residual"])
@@ -97,7 +57,7 @@ def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
         "embed": (losses.embedding_loss(out["embedding"], batch["target"]) if use_embedding
                   else torch.zeros((), device=out["embedding"].device)),
         "cls": losses.shape_loss(out["shape_logits"], batch["shape_id"]),
-        "bin_r": losses.rotation_bin_loss(out["bin_logits"], batch["labels"]),
+        "bin_r": losses.rotation_bin_loss(out["bin_logits"], batch["labels"], bce_reduction),
         "delta_r": losses.rotation_delta_loss(out["sixd"], batch["deltas"], batch["labels"]),
         "bin_t": t_ce,
         "delta_t": t_huber,
@@ -105,9 +65,9 @@ def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
     return terms
 
 
-def total_loss(terms: dict[str, torch.Tensor], embed_weight: float) -> torch.Tensor:
-    """The training objective: the sum of the terms, ``embed`` weighted (the paper: weight 1)."""
-    return sum(terms.values()) + (embed_weight - 1.0) * terms["embed"]
+def total_loss(terms: dict[str, torch.Tensor], weights: LossWeights) -> torch.Tensor:
+    """The training objective: the weighted sum of the terms (the paper: every weight 1)."""
+    return sum(getattr(weights, name) * term for name, term in terms.items())
 
 
 @torch.no_grad()
@@ -136,9 +96,12 @@ def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
 
 
 def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Path,
-                    targets_root: Path, out_dir: Path, live_dir: Path) -> dict[str, float]:
+                    targets_root: Path, pretrain_dir: Path, out_dir: Path,
+                    live_dir: Path) -> dict[str, float]:
     """Train ``variant`` and write ``out_dir`` (model.pt, bins.npy, shape_db.npy, meta.json) and the
-    DVCLive log ``live_dir``, each as a whole; returns the last validation figures.
+    DVCLive log ``live_dir``, each as a whole; returns the last validation figures. The backbone
+    starts from ``pretrain_dir`` when the ``pretrain`` stage trained one, else from
+    ``regressor.pretrained_weights`` or from scratch.
 
     A checkpoint (``checkpoints/train_regressor/<variant>.pt``, outside DVC's outs) is written after
     every epoch, with the epochs' logged values, and resumed from when the settings and data match.
@@ -165,9 +128,12 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
                                        rc.translation_bins).to(device)
     spec = RegressorSpec(backbone=rc.backbone, embedding=row.embedding, n_shapes=data.n_shapes,
                          n_bins=rotation.n, n_translation_bins=translation.n, dim=dim)
-    model = RegressionNet(spec, rc.pretrained_weights).to(device).to(
-        memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=rc.lr)
+    backbone = load_pretrained_backbone(pretrain_dir, rc.backbone) if cfg.pretrain.epochs else None
+    model = RegressionNet(spec, None if backbone is not None else rc.pretrained_weights)
+    if backbone is not None:
+        model.backbone.load_state_dict(backbone)
+    model = model.to(device).to(memory_format=torch.channels_last)
+    optimizer = make_optimizer(model, rc.lr, rc.weight_decay)
     ckpt = resume_path(STAGE, variant)
     fp = fingerprint(cfg, variant, data)
     resumed = try_resume(ckpt, model, optimizer, fp)
@@ -178,6 +144,7 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
                       torch.from_numpy(targets.shape_db).to(device) if targets is not None else None,
                       targets.retrieval_slice if targets is not None else (0, dim))
     steps_per_epoch = int(np.ceil(len(train_rows) / rc.batch_size))
+    total_steps = rc.epochs * steps_per_epoch
     model.train()
     val: dict[str, float] = {}
     images_per_s = []
@@ -189,11 +156,13 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
         tic = time.perf_counter()
         for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
                          leave=False, mininterval=5):
+            set_learning_rate(optimizer, learning_rate(rc.schedule, epoch * steps_per_epoch + step,
+                                                       total_steps, rc.lr))
             batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
             with autocast(device, dtype):
                 out = model(batch["images"])
-            terms = compute_losses(out, batch, targets is not None)
-            loss = total_loss(terms, rc.embed_weight)
+            terms = compute_losses(out, batch, targets is not None, cfg.bins.bce_reduction)
+            loss = total_loss(terms, rc.loss_weights)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

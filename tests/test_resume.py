@@ -34,8 +34,9 @@ EPOCHS = 3
 VARIANT = "full-b8"
 
 
-def _params(root: Path) -> None:
+def _params(root: Path, pretrain_epochs: int = 0) -> None:
     params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
+    params["pretrain"].update(epochs=pretrain_epochs, batch_size=16)
     params["device"] = {"precision": "bf16", "workers": 1}
     params["embedding"].update(dim=64, bins=8, epochs=EPOCHS, samples_per_epoch=256, batch_size=32,
                                eval_samples=32)
@@ -57,10 +58,11 @@ def _stage_i_project(root: Path) -> None:
                    check=True, capture_output=True)
 
 
-def _stage_ii_project(root: Path, n: int = 120, n_shapes: int = 4, size: int = 40) -> None:
+def _stage_ii_project(root: Path, n: int = 120, n_shapes: int = 4, size: int = 40,
+                      pretrain_epochs: int = 0) -> None:
     """params.yaml and prepare's and embed_targets' products for ``n`` instances: random crops, boxes
     and cameras in the instance table's conventions, a CAD index, the 8 bins and random targets."""
-    _params(root)
+    _params(root, pretrain_epochs)
     rng = np.random.default_rng(0)
     x1, y1 = rng.uniform(0, 40, n), rng.uniform(0, 30, n)
     w, h = rng.uniform(20, 60, n), rng.uniform(20, 50, n)
@@ -90,6 +92,10 @@ def _stage_ii_project(root: Path, n: int = 120, n_shapes: int = 4, size: int = 4
 
 
 STAGES = {
+    "pretrain": {
+        "make": lambda root: _stage_ii_project(root, pretrain_epochs=EPOCHS), "args": [],
+        "checkpoint": "checkpoints/pretrain/backbone.pt",
+        "outs": ["models/pretrain", "metrics/train/pretrain"]},
     "train_embedding": {
         "make": _stage_i_project, "args": ["disentangled"],
         "checkpoint": "checkpoints/train_embedding/disentangled.pt",

@@ -152,7 +152,8 @@ def test_damaged_mat_names_the_file(fresh_pascal: Fixture, damage: str) -> None:
     path = fresh_pascal.root / "Annotations" / "aeroplane_pascal" / "2008_000003.mat"
     data = path.read_bytes()
     path.write_bytes(b"not a mat file at all" * 20 if damage == "garbage" else data[: len(data) // 2])
-    with pytest.raises(DataError, match=r"2008_000003\.mat: not a readable MATLAB v5"):
+    with pytest.raises(DataError,
+                       match=r"2008_000003\.mat: variable 'record': not a readable MATLAB v5"):
         _load(fresh_pascal)
 
 

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import runpy
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from fixtures_pascal3d import Fixture
+from fixtures_pascal3d import (PASCAL_SIZE, Fixture, cad_meshes, make_object, viewpoint,
+                               write_cad_mat, write_off, write_record)
 from omegaconf import OmegaConf
 
 from shapepose.compose import compose_params
@@ -109,10 +113,14 @@ OUTPUTS = ("data/prepared/instances.parquet", "data/prepared/crops.npy", "data/p
            "metrics/prepare.json")
 
 
-def _run_stage(project: Path, root: Path) -> subprocess.CompletedProcess:
+def _write_params(project: Path, root: Path) -> None:
     params = compose_params(["profile=smoke", "data=pascal3d", f"data.root={root}",
                              "data.categories=[aeroplane,car]"], conf_dir=REPO / "conf")
     OmegaConf.save(OmegaConf.create(params), project / "params.yaml")
+
+
+def _run_stage(project: Path, root: Path) -> subprocess.CompletedProcess:
+    _write_params(project, root)
     return subprocess.run([sys.executable, str(REPO / "stages" / "prepare.py")], cwd=project,
                           capture_output=True, text=True, timeout=120)
 
@@ -154,3 +162,73 @@ def test_prepare_stage_fails_cleanly(fresh_pascal: Fixture, tmp_path: Path) -> N
     assert not (project / "data").exists() and not (project / "metrics").exists()
     missing = _run_stage(project, fresh_pascal.root.parent / "absent")
     assert missing.returncode == 2 and "data.root" in missing.stderr
+
+
+# --- bad input: one line naming the file and the field, exit status 2, nothing written -----------
+
+CAR_RECORD = Path("Annotations/car_pascal/2008_000006.mat")
+
+
+def _car_object(root: Path, **changes) -> None:
+    """Rewrite the one car of CAR_RECORD with some of its fields changed."""
+    view = viewpoint(10, 5, 0, 4, 30, 22)
+    view.update(changes.pop("view", {}))
+    fields = {"bbox": (4, 6, 58, 44), "cad_index": 1, **changes}
+    write_record(root / CAR_RECORD, "2008_000006.jpg", *PASCAL_SIZE,
+                 [make_object("car", fields["bbox"], view, cad_index=fields["cad_index"])])
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:200])
+
+
+def _off_face_out_of_range(root: Path) -> None:
+    mesh = cad_meshes(3, seed=1)[0]
+    bad = SimpleNamespace(vertices=mesh.vertices, faces=np.vstack([mesh.faces, [[0, 1, 99]]]))
+    write_off(root / "CAD/aeroplane/01.off", bad)
+
+
+def _mat_face_out_of_range(root: Path) -> None:
+    meshes = [SimpleNamespace(vertices=m.vertices, faces=m.faces) for m in cad_meshes(2, seed=2)]
+    meshes[1].faces = np.vstack([meshes[1].faces, [[0, 1, len(meshes[1].vertices)]]])
+    write_cad_mat(root / "CAD/car.mat", "car", meshes)
+
+
+BAD_INPUTS: dict[str, tuple[Callable[[Path], None], tuple[str, ...]]] = {
+    "truncated .mat": (lambda root: _truncate(root / CAR_RECORD),
+                       ("2008_000006.mat", "variable 'record'", "truncated")),
+    "viewpoint holds NaN": (lambda root: _car_object(root, view={"azimuth": float("nan")}),
+                            ("2008_000006.mat", "'record.objects(1).viewpoint.azimuth'", "nan")),
+    "image listed but missing": (
+        lambda root: (root / "Images/aeroplane_pascal/2008_000001.jpg").unlink(),
+        ("2008_000001.jpg", "aeroplane_val.txt", "'record.filename'")),
+    "box outside its image": (lambda root: _car_object(root, bbox=(100, 10, 120, 30)),
+                              ("2008_000006.mat", "'record.objects(1).bbox'", "64x48 image")),
+    "cad_index beyond the CAD models": (lambda root: _car_object(root, cad_index=3),
+                                        ("2008_000006.mat", "'record.objects(1).cad_index'",
+                                         "1..2")),
+    "OFF face index out of range": (_off_face_out_of_range,
+                                    ("CAD/aeroplane/01.off", "field 'faces'")),
+    "MAT face index out of range": (_mat_face_out_of_range,
+                                    ("CAD/car.mat", "car(2)", "field 'faces'", "1-based")),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_input_stops_prepare_with_one_line(case: str, fresh_pascal: Fixture, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch,
+                                               capsys: pytest.CaptureFixture) -> None:
+    damage, needles = BAD_INPUTS[case]
+    damage(fresh_pascal.root)
+    project = tmp_path / "project"
+    project.mkdir()
+    _write_params(project, fresh_pascal.root)
+    monkeypatch.chdir(project)
+    with pytest.raises(SystemExit) as stopped:
+        runpy.run_path(str(REPO / "stages" / "prepare.py"), run_name="__main__")
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert stopped.value.code == 2 and len(errors) == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in errors[0], (needle, errors[0])
+    assert sorted(p.name for p in project.iterdir()) == ["params.yaml"]   # nothing written

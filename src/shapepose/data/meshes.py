@@ -42,11 +42,14 @@ def store_file_name(model: CadModel) -> str:
     return f"{model.shape_id:03d}_{model.category}_{model.cad_index + 1:02d}.off"
 
 
-def make_mesh(vertices: np.ndarray, faces: np.ndarray, source: str) -> trimesh.Trimesh:
-    """A mesh from raw arrays (0-based faces), unprocessed so that vertices keep their order and
-    values; ``source`` names the file in the error for non-finite vertices or bad face indices."""
+def make_mesh(vertices: np.ndarray, faces: np.ndarray, source: str,
+              base: int = 0) -> trimesh.Trimesh:
+    """A mesh from raw arrays, unprocessed so that vertices keep their order and values.
+
+    ``faces`` index the vertices from ``base`` (0 in OFF files, 1 in MATLAB files); ``source`` names
+    the file in the error for non-finite vertices or face indices outside the vertex list."""
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(faces).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.float64).reshape(-1, 3) - base
     if vertices.size == 0 or faces.size == 0:
         raise DataError(f"{source}: expected a mesh with vertices and faces, got "
                         f"{len(vertices)} vertices and {len(faces)} faces")
@@ -54,7 +57,8 @@ def make_mesh(vertices: np.ndarray, faces: np.ndarray, source: str) -> trimesh.T
         raise DataError(f"{source}: field 'vertices' must be finite numbers")
     if not np.all(np.mod(faces, 1) == 0) or faces.min() < 0 or faces.max() >= len(vertices):
         raise DataError(f"{source}: field 'faces' must hold integer vertex indices in "
-                        f"0..{len(vertices) - 1} (0-based), got range {faces.min()}..{faces.max()}")
+                        f"{base}..{len(vertices) - 1 + base} ({base}-based, {len(vertices)} "
+                        f"vertices), got range {faces.min() + base:g}..{faces.max() + base:g}")
     return trimesh.Trimesh(vertices=vertices, faces=faces.astype(np.int64), process=False)
 
 
@@ -63,7 +67,11 @@ def load_off(path: Path) -> trimesh.Trimesh:
     try:
         loaded = trimesh.load(path, file_type="off", process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types for malformed text; name the file once
-        raise DataError(f"{path}: not a readable OFF mesh ({type(exc).__name__}: {exc})") from None
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if "face index" in reason:  # trimesh checks the face indices itself
+            raise DataError(f"{path}: field 'faces' must hold vertex indices in 0..n_vertices - 1 "
+                            f"(0-based): {reason}") from None
+        raise DataError(f"{path}: not a readable OFF mesh ({type(exc).__name__}: {reason})") from None
     return make_mesh(loaded.vertices, loaded.faces, str(path))
 
 

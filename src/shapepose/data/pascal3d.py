@@ -83,15 +83,23 @@ class LoadReport:
 
 # --- loadmat nesting -----------------------------------------------------------------------------
 
-def load_mat(path: Path) -> dict[str, Any]:
-    """``loadmat`` with attribute access; any failure becomes a DataError naming the file."""
+def load_mat(path: Path, variable: str) -> dict[str, Any]:
+    """``loadmat`` with attribute access; any failure becomes a one-line DataError naming the file
+    and the ``variable`` it was read for."""
     try:
         return scipy.io.loadmat(path, squeeze_me=True, struct_as_record=False)
     except NotImplementedError:
-        raise DataError(f"{path}: MATLAB v7.3 (HDF5) file; expected a MATLAB v5 .mat file") from None
+        raise DataError(f"{path}: variable '{variable}': MATLAB v7.3 (HDF5) file; expected a "
+                        "MATLAB v5 .mat file") from None
     except Exception as exc:  # scipy raises many types for damaged files; report them all as one
-        raise DataError(f"{path}: not a readable MATLAB v5 .mat file "
-                        f"({type(exc).__name__}: {exc})") from None
+        raise _unreadable_mat(path, variable, exc) from None
+
+
+def _unreadable_mat(path: Path, variable: str, exc: Exception) -> DataError:
+    """The one-line error for a .mat file that scipy cannot read."""
+    reason = str(exc).splitlines()[0] if str(exc) else ""
+    return DataError(f"{path}: variable '{variable}': not a readable MATLAB v5 .mat file, truncated "
+                     f"or damaged ({type(exc).__name__}: {reason})")
 
 
 def _is_empty(value: Any) -> bool:
@@ -216,8 +224,9 @@ def _image_file(root: Path, folder: str, image_id: str, filename: str, annotatio
     for path in candidates:
         if path.is_file():
             return path
+    named = f"field 'record.filename' = {filename!r}" if filename else "no field 'record.filename'"
     raise DataError(f"{candidates[0]}: image file missing (image {image_id} is listed in "
-                    f"{list_file} and annotated in {annotation})")
+                    f"{list_file}; {annotation}: {named})")
 
 
 def _image_size(record: Any, image: Path, annotation: Path) -> tuple[int, int]:
@@ -263,6 +272,25 @@ def _drop_reason(obj: Any) -> str | None:
     return None
 
 
+def _check_finite_viewpoint(obj: Any, path: Path, index: int) -> None:
+    """A viewpoint number that is present but NaN or infinite is bad data (an error), unlike an
+    empty field, which marks a viewpoint the annotators did not give (a drop)."""
+    viewpoint = _field(obj, "viewpoint")
+    if not isinstance(viewpoint, mat_struct):
+        return
+    for name in ("azimuth_coarse", "elevation_coarse", *CONTINUOUS_FIELDS):
+        raw = _field(viewpoint, name)
+        if raw is None:
+            continue
+        try:
+            numbers = np.asarray(raw, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            continue  # not a number at all: counted as an incomplete viewpoint
+        if not np.isfinite(numbers).all():
+            raise DataError(f"{_where(path, index, f'viewpoint.{name}')}: expected a finite number, "
+                            f"got {numbers.tolist()}")
+
+
 def _where(path: Path, index: int, name: str) -> str:
     """How an error names a field of the ``index``-th (0-based) object of an annotation file."""
     return f"{path}: field 'record.objects({index + 1}).{name}'"
@@ -299,7 +327,7 @@ def _flag(obj: Any, name: str, where: str, report: LoadReport) -> bool:
 def _read_record(path: Path, category: str, source: str, split: str, list_file: Path, root: Path,
                  cad_count: int, report: LoadReport) -> list[dict[str, Any]]:
     """The kept objects of one annotation file, as table rows (without shape_id and rotation)."""
-    mat = load_mat(path)
+    mat = load_mat(path, "record")
     record = mat.get("record")
     if not isinstance(record, mat_struct):
         raise DataError(f"{path}: expected a struct variable 'record', found variables "
@@ -324,6 +352,7 @@ def _read_record(path: Path, category: str, source: str, split: str, list_file: 
         if _text(_field(obj, "class")).strip() != category:
             report.other_class += 1
             continue
+        _check_finite_viewpoint(obj, path, index)
         reason = _drop_reason(obj)
         if reason is not None:
             drops[reason] += 1
@@ -381,7 +410,7 @@ def _mat_models(root: Path, category: str) -> tuple[Path, list[Any]]:
     if not path.is_file():
         raise DataError(f"{root / 'CAD' / category}: CAD models of '{category}' missing (expected "
                         f"NN.off files there, or {path})")
-    mat = load_mat(path)
+    mat = load_mat(path, category)
     if category not in mat:
         raise DataError(f"{path}: variable '{category}' missing (expected the struct array of "
                         f"CAD models), found {sorted(k for k in mat if not k.startswith('__'))}")
@@ -407,8 +436,7 @@ def cad_counts(root: str | Path, categories: Iterable[str] | None = None) -> dic
         try:
             shapes = {name: shape for name, shape, _ in scipy.io.whosmat(mat)}
         except Exception as exc:  # same failure modes as loadmat
-            raise DataError(f"{mat}: not a readable MATLAB v5 .mat file "
-                            f"({type(exc).__name__}: {exc})") from None
+            raise _unreadable_mat(mat, category, exc) from None
         if category not in shapes or int(np.prod(shapes[category])) == 0:
             raise DataError(f"{mat}: expected a non-empty struct array variable '{category}', "
                             f"found {shapes}")
@@ -442,8 +470,8 @@ def load_cad_models(root: str | Path, categories: Iterable[str] | None = None) -
                 vertices, faces = _field(struct, "vertices"), _field(struct, "faces")
                 if vertices is None or faces is None:
                     raise DataError(f"{where}: fields 'vertices' and 'faces' must be non-empty")
-                faces = _numbers(faces, f"{where}.faces") - 1.0
-                meshes.append(make_mesh(_numbers(vertices, f"{where}.vertices"), faces, where))
+                meshes.append(make_mesh(_numbers(vertices, f"{where}.vertices"),
+                                        _numbers(faces, f"{where}.faces"), where, base=1))
         offset = len(models)
         models.extend(CadModel(shape_id=offset + k, category=category, cad_index=k, mesh=m)
                       for k, m in enumerate(meshes))

@@ -143,6 +143,23 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
     assert all(torch.equal(wa["model"][k], wb["model"][k]) for k in wa["model"])
 
 
+def test_two_projects_write_the_same_bytes(trained: dict[str, Path]) -> None:
+    """voxelize and train_embedding in two folders: byte-identical products (what dvc.lock hashes)."""
+    def files(root: Path) -> dict[str, bytes]:
+        paths = [*sorted((root / "data/voxels").rglob("*")),
+                 *sorted((root / "models/embedding/disentangled").rglob("*")),
+                 *sorted((root / "metrics/train/embedding/disentangled").rglob("*")),
+                 root / "metrics/embedding/disentangled.json",
+                 root / "reports/figures/pose_independence_disentangled.png",
+                 root / "reports/figures/voxels.png"]
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in paths if p.is_file()}
+
+    a, b = files(trained["a"]), files(trained["b"])
+    assert "models/embedding/disentangled/model.pt" in a and "data/voxels/samples.npz" in a
+    assert sorted(a) == sorted(b)
+    assert [path for path in a if a[path] != b[path]] == []
+
+
 def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path]) -> None:
     from shapepose.data.voxels import VolumeRotator
     from shapepose.train.embedding import load_embedding_net

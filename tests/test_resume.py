@@ -25,6 +25,7 @@ from shapepose.compose import compose_params
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.targets import write_targets
+from shapepose.data.voxels import voxelize_models, write_voxel_store
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
 
@@ -46,15 +47,13 @@ def _params(root: Path) -> None:
 
 
 def _stage_i_project(root: Path) -> None:
-    """params.yaml, a 3-model CAD store and the 8 bins; then the voxelize stage."""
+    """params.yaml, the voxel store of 3 CAD models (as the voxelize stage writes it) and the bins."""
     _params(root)
     meshes = [trimesh.creation.box((0.8, 0.4, 0.3)), trimesh.creation.cylinder(0.2, 0.9),
               trimesh.creation.icosphere(2, radius=0.4).apply_translation((0.2, 0, 0))]
-    write_cad_models([CadModel(k, "car", k, m) for k, m in enumerate(meshes)],
-                     root / "data/prepared/cad")
+    models = [CadModel(k, "car", k, m) for k, m in enumerate(meshes)]
+    write_voxel_store(root / "data/voxels", models, *voxelize_models(meshes, 32))
     write_bins(root / "data/bins", rotation_bins(8, "hopf"))
-    subprocess.run([sys.executable, str(ROOT / "stages/voxelize.py")], cwd=root, env=ENV,
-                   check=True, capture_output=True)
 
 
 def _stage_ii_project(root: Path, n: int = 120, n_shapes: int = 4, size: int = 40) -> None:

@@ -18,7 +18,7 @@ from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
-from shapepose.geometry.so3_grid import rotation_bins
+from shapepose.geometry.so3_grid import rotation_bins, write_bins
 from shapepose.models.embedding import EmbeddingNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,8 +80,7 @@ def _tiny_project(root: Path) -> None:
               trimesh.creation.icosphere(2, radius=0.4).apply_translation((0.2, 0, 0))]
     models = [CadModel(k, "car", k, m) for k, m in enumerate(meshes)]
     write_cad_models(models, root / "data/prepared/cad")
-    (root / "data/bins").mkdir(parents=True)
-    np.save(root / "data/bins/so3_8.npy", rotation_bins(8, "hopf"))
+    write_bins(root / "data/bins", rotation_bins(8, "hopf"))
     R = random_rotations(10, np.random.default_rng(5))
     table = pd.DataFrame({"shape_id": np.arange(10) % 4})
     for k, col in enumerate(ROTATION_COLUMNS):

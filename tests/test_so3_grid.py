@@ -14,8 +14,10 @@ from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
 from shapepose.compose import compose_params
-from shapepose.geometry.so3_grid import (SUPER_FIBONACCI_PSI, bin_quaternions, healpix_pix2ang_nested,
-                                         nearest_neighbour_spacing, rotation_bins, spacing_stats)
+from shapepose.errors import DataError
+from shapepose.geometry.so3_grid import (SUPER_FIBONACCI_PSI, bin_quaternions, bins_file,
+                                         healpix_pix2ang_nested, nearest_neighbour_spacing,
+                                         read_bins, rotation_bins, spacing_stats, write_bins)
 
 ROOT = Path(__file__).resolve().parents[1]
 # specs/ref/hopf_h32.points: the output of Yershova et al.'s software for 32 points (count line, then
@@ -212,3 +214,17 @@ def test_stage_rejects_unsupported_count(tmp_path: Path) -> None:
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and "576" in run.stderr and "Traceback" not in run.stderr
     assert not (cwd / "data" / "bins").exists() or not any((cwd / "data" / "bins").iterdir())
+
+
+def test_bins_files_round_trip_and_bad_files_are_named(tmp_path: Path) -> None:
+    bins = rotation_bins(8, "hopf")
+    assert write_bins(tmp_path, bins) == bins_file(tmp_path, 8) == tmp_path / "so3_8.npy"
+    np.testing.assert_array_equal(read_bins(tmp_path, 8), bins)
+    with pytest.raises(DataError, match=r"so3_32\.npy: missing \(run the rotation_bins@32 stage"):
+        read_bins(tmp_path, 32)
+    np.save(tmp_path / "so3_8.npy", bins[:4])
+    with pytest.raises(DataError, match=r"so3_8\.npy: shape \(4, 3, 3\); expected \(8, 3, 3\)"):
+        read_bins(tmp_path, 8)
+    np.save(tmp_path / "so3_8.npy", bins * 2)
+    with pytest.raises(DataError, match=r"so3_8\.npy: expected rotation matrices"):
+        read_bins(tmp_path, 8)

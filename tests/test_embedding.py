@@ -18,7 +18,7 @@ from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
-from shapepose.geometry.so3_grid import rotation_bins
+from shapepose.geometry.so3_grid import rotation_bins, write_bins
 from shapepose.models.embedding import EmbeddingNet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,8 +80,7 @@ def _tiny_project(root: Path) -> None:
               trimesh.creation.icosphere(2, radius=0.4).apply_translation((0.2, 0, 0))]
     models = [CadModel(k, "car", k, m) for k, m in enumerate(meshes)]
     write_cad_models(models, root / "data/prepared/cad")
-    (root / "data/bins").mkdir(parents=True)
-    np.save(root / "data/bins/so3_8.npy", rotation_bins(8, "hopf"))
+    write_bins(root / "data/bins", rotation_bins(8, "hopf"))
     R = random_rotations(10, np.random.default_rng(5))
     table = pd.DataFrame({"shape_id": np.arange(10) % 4})
     for k, col in enumerate(ROTATION_COLUMNS):
@@ -141,6 +140,23 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
     wa = torch.load(trained["a"] / "models/embedding/disentangled/model.pt", weights_only=True)
     wb = torch.load(root / "models/embedding/disentangled/model.pt", weights_only=True)
     assert all(torch.equal(wa["model"][k], wb["model"][k]) for k in wa["model"])
+
+
+def test_two_projects_write_the_same_bytes(trained: dict[str, Path]) -> None:
+    """voxelize and train_embedding in two folders: byte-identical products (what dvc.lock hashes)."""
+    def files(root: Path) -> dict[str, bytes]:
+        paths = [*sorted((root / "data/voxels").rglob("*")),
+                 *sorted((root / "models/embedding/disentangled").rglob("*")),
+                 *sorted((root / "metrics/train/embedding/disentangled").rglob("*")),
+                 root / "metrics/embedding/disentangled.json",
+                 root / "reports/figures/pose_independence_disentangled.png",
+                 root / "reports/figures/voxels.png"]
+        return {p.relative_to(root).as_posix(): p.read_bytes() for p in paths if p.is_file()}
+
+    a, b = files(trained["a"]), files(trained["b"])
+    assert "models/embedding/disentangled/model.pt" in a and "data/voxels/samples.npz" in a
+    assert sorted(a) == sorted(b)
+    assert [path for path in a if a[path] != b[path]] == []
 
 
 def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path]) -> None:

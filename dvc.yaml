@@ -25,6 +25,8 @@ stages:
     deps:
       - stages/prepare.py
       - src/shapepose/data/pascal3d.py
+      - src/shapepose/data/matfile.py
+      - src/shapepose/data/instances.py
       - src/shapepose/data/crops.py
       - src/shapepose/data/meshes.py
       - ${data.root}

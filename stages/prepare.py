@@ -14,8 +14,8 @@ from shapepose.atomic import atomic_path
 from shapepose.config import load_params
 from shapepose.data.crops import build_crop_cache
 from shapepose.data.meshes import write_cad_models
-from shapepose.data.pascal3d import (load_cad_models, load_instances_with_report, summarize,
-                                     validate_instances)
+from shapepose.data.instances import summarize
+from shapepose.data.pascal3d import load_cad_models, load_instances_with_report, validate_instances
 from shapepose.errors import stage_main
 
 OUT_TABLE = "data/prepared/instances.parquet"

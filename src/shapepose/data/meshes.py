@@ -11,13 +11,16 @@ re-centred or rescaled), 0-based triangle faces, float64 vertices. Later stages 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
 from trimesh.exchange.off import export_off
 
+from shapepose.data.matfile import field_of, numbers
 from shapepose.errors import DataError
 
 INDEX_FILE = "models.json"
@@ -65,6 +68,34 @@ def load_off(path: Path) -> trimesh.Trimesh:
     except Exception as exc:  # trimesh raises many types for malformed text; name the file once
         raise DataError(f"{path}: not a readable OFF mesh ({type(exc).__name__}: {exc})") from None
     return make_mesh(loaded.vertices, loaded.faces, str(path))
+
+
+def numbered_off_files(folder: Path) -> list[Path] | None:
+    """The ``NN.off`` files of a category's CAD folder in index order, checked to be numbered
+    01..M (other ``.off`` files, such as ObjectNet3D's keypoint files ``NN_<name>.off``, are not
+    models); None when the folder is absent or holds none."""
+    if not folder.is_dir():
+        return None
+    files = sorted(p for p in folder.glob("*.off") if re.fullmatch(r"\d+\.off", p.name))
+    expected = [f"{i:02d}.off" for i in range(1, len(files) + 1)]
+    if [p.name for p in files] != expected:
+        raise DataError(f"{folder}: expected CAD files {expected[:3]}... numbered 01..{len(files):02d}, "
+                        f"got {[p.name for p in files]}")
+    return files or None
+
+
+def mesh_from_struct(struct: Any, where: str) -> trimesh.Trimesh:
+    """The mesh of a MATLAB CAD struct: ``vertices`` (Nv x 3) and ``faces`` (Nf x 3, 1-based)."""
+    vertices, faces = field_of(struct, "vertices"), field_of(struct, "faces")
+    if vertices is None or faces is None:
+        raise DataError(f"{where}: fields 'vertices' and 'faces' must be non-empty")
+    points = numbers(vertices, f"{where}.vertices")
+    indices = numbers(faces, f"{where}.faces")
+    count = points.size // 3
+    if not np.all(np.mod(indices, 1) == 0) or indices.min() < 1 or indices.max() > count:
+        raise DataError(f"{where}.faces: expected integer vertex indices in 1..{count} (1-based), "
+                        f"got range {indices.min():g}..{indices.max():g}")
+    return make_mesh(points, indices - 1.0, where)
 
 
 def write_cad_models(models: list[CadModel], out_dir: str | Path) -> None:

@@ -25,10 +25,12 @@ stages:
     deps:
       - stages/prepare.py
       - src/shapepose/data/pascal3d.py
+      - src/shapepose/data/objectnet3d.py
       - src/shapepose/data/matfile.py
       - src/shapepose/data/instances.py
       - src/shapepose/data/crops.py
       - src/shapepose/data/meshes.py
+      - src/shapepose/categories.py
       - ${data.root}
     params:
       - data

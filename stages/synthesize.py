@@ -31,7 +31,7 @@ def main() -> None:
             (tmp / "README.txt").write_text(note)
         _write_text(STATS, f"# SynthPascal statistics\n\n{note}")
         blank = np.full((60, 420, 3), 255, np.uint8)
-        cv2.putText(blank, "SynthPascal not used (data.name = pascal3d)", (8, 36), cv2.FONT_HERSHEY_SIMPLEX,
+        cv2.putText(blank, f"SynthPascal not used (data.name = {cfg.data.name})", (8, 36), cv2.FONT_HERSHEY_SIMPLEX,
                     0.5, (0, 0, 0), 1, cv2.LINE_AA)
         write_png(FIGURE, blank)
         print(note.strip())

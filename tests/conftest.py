@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import fixtures_objectnet3d
 import pytest
 from fixtures_pascal3d import Fixture, build_fixture
 
@@ -18,3 +19,15 @@ def pascal_fixture(tmp_path_factory: pytest.TempPathFactory) -> Fixture:
 def fresh_pascal(tmp_path: Path) -> Fixture:
     """A private copy of the tiny root, for tests that break it."""
     return build_fixture(tmp_path / "PASCAL3D+_release1.1")
+
+
+@pytest.fixture(scope="session")
+def objectnet3d_fixture(tmp_path_factory: pytest.TempPathFactory) -> fixtures_objectnet3d.Fixture:
+    """A tiny ObjectNet3D root, shared read-only by the tests that only read it."""
+    return fixtures_objectnet3d.build_fixture(tmp_path_factory.mktemp("objectnet3d") / "ObjectNet3D")
+
+
+@pytest.fixture
+def fresh_objectnet3d(tmp_path: Path) -> fixtures_objectnet3d.Fixture:
+    """A private copy of the tiny ObjectNet3D root, for tests that break it."""
+    return fixtures_objectnet3d.build_fixture(tmp_path / "ObjectNet3D")

@@ -31,6 +31,32 @@ def test_pascal3d_requires_a_root() -> None:
         validate(from_container(raw))
 
 
+@pytest.mark.parametrize("data", ["objectnet3d", "objectnet3d_novel"])
+def test_objectnet3d_composes_with_its_100_categories(data: str, tmp_path: Path) -> None:
+    cfg = from_container(compose_params([f"data={data}", f"data.root={tmp_path}"],
+                                        conf_dir=ROOT / "conf"))
+    validate(cfg, check_root=True)
+    assert cfg.data.name == "objectnet3d" and len(cfg.data.categories) == 100
+    assert len(cfg.data.novel_categories) == (20 if data.endswith("novel") else 0)
+
+
+@pytest.mark.parametrize("data, overrides, key", [
+    ("pascal3d", ["data.categories=[car,bed]"], "data.categories"),
+    ("objectnet3d", ["data.categories=[car,person]"], "data.categories"),
+    ("objectnet3d", ["data.categories=[car,bed]", "data.novel_categories=[chair]"],
+     "data.novel_categories"),
+    ("objectnet3d", ["data.categories=[car]", "data.novel_categories=[car]"],
+     "data.novel_categories"),
+])
+def test_categories_must_belong_to_the_dataset(data: str, overrides: list[str], key: str,
+                                               tmp_path: Path) -> None:
+    raw = compose_params([f"data={data}", f"data.root={tmp_path}", *overrides],
+                         conf_dir=ROOT / "conf")
+    with pytest.raises(ConfigError, match=rf"'{key}' must be") as info:
+        validate(from_container(raw))
+    assert "\n" not in str(info.value)
+
+
 def _bad(tmp_path: Path, mutate) -> str:
     raw = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     mutate(raw)

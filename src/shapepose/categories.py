@@ -1,4 +1,6 @@
-"""The 12 PASCAL3D+ categories, in the dataset's order, and their CAD model counts."""
+"""The categories of each dataset, in the dataset's order, and PASCAL3D+'s CAD model counts."""
+
+from collections.abc import Iterable
 
 CATEGORIES: tuple[str, ...] = (
     "aeroplane", "bicycle", "boat", "bottle", "bus", "car",
@@ -15,3 +17,46 @@ SHORT_NAMES: dict[str, str] = {
     "car": "car", "chair": "chair", "diningtable": "dtable", "motorbike": "mbike", "sofa": "sofa",
     "train": "train", "tvmonitor": "tv",
 }
+
+# ObjectNet3D's 100 classes in the dataset's order (alphabetical), as its author's SubCNN lists them
+# (fast-rcnn/lib/datasets/imagenet3d.py, `self._classes`); the 12 PASCAL3D+ categories are among
+# them, in the same relative order.
+OBJECTNET3D_CATEGORIES: tuple[str, ...] = (
+    "aeroplane", "ashtray", "backpack", "basket", "bed", "bench", "bicycle", "blackboard", "boat",
+    "bookshelf", "bottle", "bucket", "bus", "cabinet", "calculator", "camera", "can", "cap", "car",
+    "cellphone", "chair", "clock", "coffee_maker", "comb", "computer", "cup", "desk_lamp",
+    "diningtable", "dishwasher", "door", "eraser", "eyeglasses", "fan", "faucet", "filing_cabinet",
+    "fire_extinguisher", "fish_tank", "flashlight", "fork", "guitar", "hair_dryer", "hammer",
+    "headphone", "helmet", "iron", "jar", "kettle", "key", "keyboard", "knife", "laptop", "lighter",
+    "mailbox", "microphone", "microwave", "motorbike", "mouse", "paintbrush", "pan", "pen",
+    "pencil", "piano", "pillow", "plate", "pot", "printer", "racket", "refrigerator",
+    "remote_control", "rifle", "road_pole", "satellite_dish", "scissors", "screwdriver", "shoe",
+    "shovel", "sign", "skate", "skateboard", "slipper", "sofa", "speaker", "spoon", "stapler",
+    "stove", "suitcase", "teapot", "telephone", "toaster", "toilet", "toothbrush", "train",
+    "trash_bin", "trophy", "tub", "tvmonitor", "vending_machine", "washing_machine", "watch",
+    "wheelchair",
+)
+
+# The 20 ObjectNet3D classes held out of training for novel-category pose: PoseFromShape
+# (YoungXIAO13/PoseFromShape, training.py, `test_cats`) and PoseContrast (YoungXIAO13/PoseContrast,
+# src/train.py, `test_classes`) use this same list.
+OBJECTNET3D_NOVEL: tuple[str, ...] = (
+    "bed", "bookshelf", "calculator", "cellphone", "computer", "door", "filing_cabinet", "guitar",
+    "iron", "knife", "microwave", "pen", "pot", "rifle", "shoe", "slipper", "stove", "toilet",
+    "tub", "wheelchair",
+)
+
+DATASET_CATEGORIES: dict[str, tuple[str, ...]] = {
+    "synth": CATEGORIES, "pascal3d": CATEGORIES, "objectnet3d": OBJECTNET3D_CATEGORIES,
+}
+
+
+def category_list(present: Iterable[str]) -> tuple[str, ...]:
+    """The dataset category list that holds every category of ``present``: PASCAL3D+'s 12 when
+    they all are PASCAL3D+ categories, else ObjectNet3D's 100 (a superset in the same order)."""
+    return CATEGORIES if set(present) <= set(CATEGORIES) else OBJECTNET3D_CATEGORIES
+
+
+def short_name(category: str) -> str:
+    """The short column label of a category (its own name where it has no short form)."""
+    return SHORT_NAMES.get(category, category)

@@ -16,7 +16,7 @@ from typing import Any, Optional
 from omegaconf import MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from shapepose.categories import CATEGORIES
+from shapepose.categories import CATEGORIES, DATASET_CATEGORIES
 
 EMBEDDING_KINDS = ("disentangled", "entangled")
 VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
@@ -33,6 +33,7 @@ class DataConfig:
     name: str = "synth"
     root: str = MISSING
     categories: list[str] = field(default_factory=lambda: list(CATEGORIES))
+    novel_categories: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -131,10 +132,17 @@ def _check(ok: bool, key: str, expected: str, got: Any) -> None:
 
 def validate(cfg: Config, check_root: bool = False) -> None:
     """Check values beyond their types. ``check_root`` also requires ``data.root`` to exist."""
-    _check(cfg.data.name in ("synth", "pascal3d"), "data.name", "'synth' or 'pascal3d'", cfg.data.name)
-    unknown = [c for c in cfg.data.categories if c not in CATEGORIES]
+    _check(cfg.data.name in DATASET_CATEGORIES, "data.name", f"one of {list(DATASET_CATEGORIES)}",
+           cfg.data.name)
+    known = DATASET_CATEGORIES[cfg.data.name]
+    unknown = [c for c in cfg.data.categories if c not in known]
     _check(not unknown and len(cfg.data.categories) > 0, "data.categories",
-           f"a non-empty subset of {list(CATEGORIES)}", cfg.data.categories)
+           f"a non-empty subset of the {len(known)} categories of data.name={cfg.data.name!r} "
+           f"{list(known) if len(known) <= 12 else f'(unknown: {unknown})'}", cfg.data.categories)
+    novel = cfg.data.novel_categories
+    _check(set(novel) <= set(cfg.data.categories) and len(set(novel)) < len(set(cfg.data.categories)),
+           "data.novel_categories", "a subset of data.categories that leaves a category to train on",
+           novel)
     _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
            cfg.device.precision)
     _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import re
+
 import numpy as np
 import pandas as pd
 from PIL import Image
@@ -25,6 +27,7 @@ from shapepose.data.matfile import field_of, numbers, scalar
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
 
+IMAGE_EXTENSIONS = (".jpg", ".JPEG", ".jpeg", ".JPG", ".png")
 ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
 FLAG_FIELDS = ("truncated", "occluded", "difficult")
 COLUMNS = (["instance_id", "image_path", "annotation_path", "category", "source", "split",
@@ -66,6 +69,28 @@ class LoadReport:
                 "drops_by_category": {c: {r: int(n[r]) for r in self.drop_reasons if n[r]}
                                       for c, n in self.drops.items()},
                 "fills": {name: int(n) for name, n in sorted(self.fills.items())}}
+
+
+def read_image_list(path: Path) -> list[str]:
+    """Image ids of a list file: one ``<id>`` per line, or VOC's ``<id> <label>`` (label 1, -1, 0)."""
+    ids = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) > 2 or (len(parts) == 2 and not re.fullmatch(r"-?[01]", parts[1])):
+            raise DataError(f"{path}: line {number}: expected '<image id>' or '<image id> <label in "
+                            f"1, -1, 0>', got {line!r}")
+        ids.append(parts[0])
+    return ids
+
+
+def find_image(image_dir: Path, image_id: str, filename: str) -> Path | None:
+    """The image file of an annotation: ``record.filename`` when given, else ``<id>`` with one
+    of the usual extensions; None when there is none."""
+    candidates = [image_dir / filename] if filename else [image_dir / f"{image_id}{ext}"
+                                                         for ext in IMAGE_EXTENSIONS]
+    return next((path for path in candidates if path.is_file()), None)
 
 
 def object_where(path: Path, index: int, name: str) -> str:

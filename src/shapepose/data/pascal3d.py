@@ -11,7 +11,6 @@ dropped and counted by reason; the truncated/occluded/difficult flags are kept a
 from __future__ import annotations
 
 import logging
-import re
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -24,8 +23,9 @@ from tqdm import tqdm
 
 from shapepose.categories import CATEGORIES
 from shapepose.data.instances import (FLAG_FIELDS, ROTATION_COLUMNS, LoadReport, check_cad_index,
-                                      check_cad_indices, finish_table, flag, image_size,
-                                      object_where, ordered_categories, voc_box, with_report)
+                                      check_cad_indices, find_image, finish_table, flag,
+                                      image_size, object_where, ordered_categories,
+                                      read_image_list, voc_box, with_report)
 from shapepose.data.matfile import elements, field_of, load_mat, scalar, text, variable_sizes
 from shapepose.data.meshes import CadModel, load_off, mesh_from_struct, numbered_off_files
 from shapepose.errors import DataError
@@ -34,7 +34,6 @@ log = logging.getLogger(__name__)
 
 SOURCES = ("imagenet", "pascal")
 VOC_MAIN = Path("PASCAL/VOCdevkit/VOC2012/ImageSets/Main")
-IMAGE_EXTENSIONS = (".jpg", ".JPEG", ".jpeg", ".JPG", ".png")
 CONTINUOUS_FIELDS = ("azimuth", "elevation", "theta", "distance", "focal", "viewport", "px", "py")
 DROP_REASONS = ("no_viewpoint", "coarse_only", "incomplete_viewpoint", "zero_distance",
                 "zero_angles", "no_cad_index")
@@ -44,25 +43,11 @@ __all__ = ["DROP_REASONS", "ROTATION_COLUMNS", "VOC_MAIN", "cad_counts", "load_c
 
 # --- split lists ---------------------------------------------------------------------------------
 
-def _read_list(path: Path) -> list[str]:
-    """Image ids of an ImageNet list (``<id>``) or a VOC list (``<id> <label>``)."""
-    ids = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
-        parts = line.split()
-        if not parts:
-            continue
-        if len(parts) > 2 or (len(parts) == 2 and not re.fullmatch(r"-?[01]", parts[1])):
-            raise DataError(f"{path}: line {number}: expected '<image id>' or '<image id> <label in "
-                            f"1, -1, 0>', got {line!r}")
-        ids.append(parts[0])
-    return ids
-
-
 def _voc_list(root: Path, category: str, split: str) -> tuple[Path, set[str]]:
     """The VOC 2012 ``{cat}_{split}.txt`` list (plain ``{split}.txt`` when the former is absent)."""
     for path in (root / VOC_MAIN / f"{category}_{split}.txt", root / VOC_MAIN / f"{split}.txt"):
         if path.is_file():
-            return path, set(_read_list(path))
+            return path, set(read_image_list(path))
     raise DataError(f"{root / VOC_MAIN / f'{category}_{split}.txt'}: missing (expected the VOC 2012 "
                     f"'{split}' image list, or {VOC_MAIN / f'{split}.txt'})")
 
@@ -98,7 +83,7 @@ def _annotation_jobs(root: Path, category: str,
             if not path.is_file():
                 raise DataError(f"{path}: missing (expected the ImageNet '{split}' list of "
                                 f"'{category}', since {imagenet_dir} exists)")
-            for image_id in _read_list(path):
+            for image_id in read_image_list(path):
                 listed.setdefault(image_id, path)
         for image_id in sorted(listed):
             annotation = imagenet_dir / f"{image_id}.mat"
@@ -117,14 +102,12 @@ def _annotation_jobs(root: Path, category: str,
 
 def _image_file(root: Path, folder: str, image_id: str, filename: str, annotation: Path,
                 list_file: Path) -> Path:
-    image_dir = root / "Images" / folder
-    candidates = [image_dir / filename] if filename else [image_dir / f"{image_id}{ext}"
-                                                         for ext in IMAGE_EXTENSIONS]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise DataError(f"{candidates[0]}: image file missing (image {image_id} is listed in "
-                    f"{list_file} and annotated in {annotation})")
+    image = find_image(root / "Images" / folder, image_id, filename)
+    if image is None:
+        raise DataError(f"{root / 'Images' / folder / (filename or image_id + '.jpg')}: image file "
+                        f"missing (image {image_id} is listed in {list_file} and annotated in "
+                        f"{annotation})")
+    return image
 
 
 def _drop_reason(obj: Any) -> str | None:

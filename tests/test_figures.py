@@ -15,7 +15,8 @@ import trimesh
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
-from shapepose.reporting.figures import (DPI, FIGURE_NAMES, crop_window, error_cdf_figure,
+from shapepose.reporting.figures import (DPI, FIGURE_NAMES, category_color, crop_window,
+                                         error_cdf_figure,
                                          overlay_panels, pca_2d, pick_pose_failures,
                                          pick_qualitative, pick_retrieval_failures,
                                          read_dvclive_logs, read_predictions, save_figure,
@@ -52,6 +53,15 @@ def test_selections_are_deterministic_and_follow_their_rules():
     assert list(pick_retrieval_failures(pred, 4)["instance_id"]) == [105, 104, 101, 102]
     pd.testing.assert_frame_equal(pick_retrieval_failures(pred.sample(frac=1, random_state=3), 4),
                                   pick_retrieval_failures(pred, 4))
+
+
+def test_objectnet3d_categories_keep_the_dataset_order_and_colours():
+    renamed = {"car": "wheelchair", "boat": "coffee_maker", "aeroplane": "bed"}
+    pred = predictions_frame().assign(category=lambda d: d["category"].map(renamed))
+    assert list(pick_qualitative(pred)) == ["bed", "coffee_maker", "wheelchair"]
+    assert list(pick_retrieval_failures(pred, 4)["instance_id"]) == [105, 104, 101, 102]
+    colors = {category_color(i, 100) for i in range(100)}
+    assert len(colors) == 100 and category_color(3, 12) == category_color(3, 12)
 
 
 def test_crop_window_is_square_with_margin_and_clipped():

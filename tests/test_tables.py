@@ -236,3 +236,36 @@ def test_readme_command_exits_with_one_line_on_missing_markers(tmp_path):
                            "reports/tables"], cwd=tmp_path, capture_output=True, text=True)
     assert done.returncode == 2
     assert done.stderr.startswith("error: README.md: expected one") and done.stderr.count("\n") == 1
+
+
+def test_objectnet3d_per_category_tables_are_transposed(tmp_path):
+    """100 categories: one row per category (and the means), one column per variant; the class
+    means and pooled figures stay; the PASCAL3D+ per-category rows are left out."""
+    from shapepose.categories import OBJECTNET3D_CATEGORIES
+
+    metrics = write_metrics(tmp_path, "objectnet3d")
+    for k, name in enumerate(ABLATIONS):
+        path = metrics / "eval" / f"{name}.json"
+        data = json.loads(path.read_text())
+        data["pose"]["per_category"] = {c: {"med_err_deg": 10.0 + i + k, "acc_pi6": 0.5, "n": 3}
+                                        for i, c in enumerate(OBJECTNET3D_CATEGORIES)}
+        data["retrieval"]["per_category"] = {c: {"top1": 0.25, "n": 3}
+                                             for c in OBJECTNET3D_CATEGORIES[:-1]}
+        path.write_text(json.dumps(data))
+    tables = {t.name: t for t in build_tables(ABLATIONS, metrics, "objectnet3d")}
+    pose = csv_rows(to_csv(tables["pose_comparison"]))
+    assert list(pose[0]) == ["Metric", "Category", *ABLATIONS]
+    assert len(pose) == 2 * (100 + 2) and pose[0]["Category"] == "aero"
+    mean = next(r for r in pose if r["Metric"] == "MedErr" and r["Category"] == "Mean")
+    assert mean["noemb-b8"] == format_number(10.0 + 99 / 2, 1)
+    assert next(r for r in pose if r["Category"] == "coffee_maker")["full-b32"] == "34.0"
+    retrieval = csv_rows(to_csv(tables["retrieval_comparison"]))
+    assert [r["Category"] for r in retrieval][:2] == ["Retrieved by", "aero"]
+    assert len(retrieval) == 1 + 99 + 4 and retrieval[0]["full-b32"] == "embedding"
+    assert "coffee\\_maker" in to_latex(tables["pose_comparison"])
+    ablation = csv_rows(to_csv(tables["pose_ablation"]))
+    assert {r["Dataset"] for r in ablation} == {"PASCAL3D+", "ObjectNet3D"}
+    with pytest.raises(DataError, match="unknown categories"):
+        data["pose"]["per_category"]["person"] = data["pose"]["per_category"]["car"]
+        path.write_text(json.dumps(data))
+        build_tables(ABLATIONS, metrics, "objectnet3d")

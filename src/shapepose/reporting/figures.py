@@ -21,7 +21,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from shapepose.atomic import atomic_path
-from shapepose.categories import CATEGORIES, SHORT_NAMES
+from shapepose.categories import category_list, short_name
 from shapepose.config import EMBEDDING_KINDS, Ablation
 from shapepose.data.meshes import read_cad_models
 from shapepose.errors import DataError
@@ -42,6 +42,16 @@ PREDICTION_COLUMNS = ("instance_id", "image_path", "category", "shape_id", "x1",
                       *(f"p{i}{j}" for i in range(3) for j in range(3)))
 GT_CAMERA_COLUMNS = ("px", "py", "distance")
 CATEGORY_COLORS = tuple(colormaps["tab20"].colors[i] for i in (*range(0, 20, 2), 1, 5))
+QUALITATIVE_CATEGORIES = 12  # the paper's Fig. 3: four rows of three categories
+LEGEND_CATEGORIES = 24       # more categories than this get no legend
+
+
+def category_color(index: int, n: int) -> tuple[float, ...]:
+    """The colour of the ``index``-th of ``n`` categories: the fixed 12 for PASCAL3D+'s, a
+    continuous colour map beyond."""
+    if n <= len(CATEGORY_COLORS):
+        return CATEGORY_COLORS[index]
+    return tuple(colormaps["turbo"](index / max(1, n - 1)))
 
 
 def save_figure(fig: Figure, path: str | Path) -> None:
@@ -202,7 +212,8 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
     cats = instances["category"].to_numpy()[rows]
     shape_ids = instances["shape_id"].to_numpy()[rows]
     counts = pd.Series(shape_categories).value_counts()
-    focus = next((c for c in CATEGORIES if counts.get(c, 0) >= 2 and (cats == c).any()), None)
+    order = category_list({*cats, *shape_categories})
+    focus = next((c for c in order if counts.get(c, 0) >= 2 and (cats == c).any()), None)
     fig = Figure(figsize=(14.0, 4.3 * max(1, len(sets))))
     axes = fig.subplots(max(1, len(sets)), 3, squeeze=False)
     if not sets:
@@ -212,15 +223,16 @@ def embedding_space_figure(sets: Sequence[EmbeddingSet], instances: pd.DataFrame
     for row_axes, emb in zip(axes, sets):
         shape, db = pca_2d(emb.targets[rows, emb.shape_slice], emb.shape_db[:, emb.shape_slice])
         ax = row_axes[0]
-        for index, cat in enumerate(CATEGORIES):
+        for index, cat in enumerate(order):
             sel, dsel = cats == cat, shape_categories == cat
-            color = CATEGORY_COLORS[index]
+            color = category_color(index, len(order))
             if sel.any():
-                ax.scatter(*shape[sel].T, s=4, color=color, alpha=0.5, label=SHORT_NAMES[cat])
+                ax.scatter(*shape[sel].T, s=4, color=color, alpha=0.5, label=short_name(cat))
             if dsel.any():
                 ax.scatter(*db[dsel].T, s=40, marker="*", color=color, edgecolor="k", linewidth=0.4)
         ax.set_title(f"{emb.kind}: shape vectors by category (★ database)", fontsize=9)
-        ax.legend(fontsize=6, markerscale=2, ncol=2)
+        if len(set(cats)) <= LEGEND_CATEGORIES:
+            ax.legend(fontsize=6, markerscale=2, ncol=2)
         ax = row_axes[1]
         if focus is None:
             _message(ax, "no category with two models")
@@ -280,7 +292,7 @@ def pick_qualitative(pred: pd.DataFrame) -> dict[str, pd.Series | None]:
     first = pool.groupby("category", sort=False).head(1).set_index("category")
     present = set(pred["category"])
     return {cat: first.loc[cat] if cat in first.index else None
-            for cat in CATEGORIES if cat in present}
+            for cat in category_list(present) if cat in present}
 
 
 def pick_pose_failures(pred: pd.DataFrame, k: int = 8) -> pd.DataFrame:
@@ -294,7 +306,7 @@ def pick_retrieval_failures(pred: pd.DataFrame, k: int = 8) -> pd.DataFrame:
     a category the best-posed first, so the overlay shows the shape error rather than a pose error."""
     wrong = pred[~pred["retrieval_correct"].astype(bool)]
     wrong = wrong.sort_values(["rot_err_deg", "instance_id"], kind="mergesort")
-    order = {c: i for i, c in enumerate(CATEGORIES)}
+    order = {c: i for i, c in enumerate(category_list(wrong["category"]))}
     wrong = wrong.assign(_rank=wrong.groupby("category").cumcount(),
                          _cat=wrong["category"].map(order))
     return wrong.sort_values(["_rank", "_cat"], kind="mergesort").head(k)
@@ -380,8 +392,10 @@ def overlay_grid(cases: Sequence[tuple[str, pd.Series | None]], meshes: Mapping[
 def qualitative_figure(pred: pd.DataFrame, meshes: Mapping[int, trimesh.Trimesh],
                        data_root: Path, variant: str) -> Figure:
     """Paper Fig. 3: per category the image crop, GT model at the GT pose, retrieved model at the
-    predicted pose (four rows of three categories)."""
-    cases = [(SHORT_NAMES[cat], row) for cat, row in pick_qualitative(pred).items()]
+    predicted pose (four rows of three categories: the first 12 in the dataset's order when there
+    are more)."""
+    cases = [(short_name(cat), row) for cat, row in pick_qualitative(pred).items()]
+    cases = cases[:QUALITATIVE_CATEGORIES]
     return overlay_grid(cases, meshes, data_root,
                         f"{variant}: image, ground truth (green), prediction (blue)", per_row=3)
 
@@ -389,7 +403,7 @@ def qualitative_figure(pred: pd.DataFrame, meshes: Mapping[int, trimesh.Trimesh]
 def failures_figure(cases: pd.DataFrame, meshes: Mapping[int, trimesh.Trimesh], data_root: Path,
                     title: str) -> Figure:
     """Failure cases (image, GT, prediction), two per row."""
-    listed = [(f"{SHORT_NAMES.get(r['category'], r['category'])} #{r['instance_id']}", r)
+    listed = [(f"{short_name(r['category'])} #{r['instance_id']}", r)
               for _, r in cases.iterrows()]
     return overlay_grid(listed, meshes, data_root, title, per_row=2)
 

@@ -4,7 +4,9 @@ Each table is built as plain data (:class:`Table`) and rendered three ways. Numb
 to even on their decimal value (so 0.5925 prints as 0.592, as in the paper) and every class mean is
 recomputed here from the per-category values with an exact sum, which lets a test feed the paper's
 own rows through this code and get the paper's means back. The best value of a column is bold among
-the rows measured on the same dataset (the paper bolds per group for the same reason).
+the rows measured on the same dataset (the paper bolds per group for the same reason). The
+per-category tables have one column per category for PASCAL3D+'s 12 (SynthPascal, PASCAL3D+);
+for ObjectNet3D's 100 they are transposed: one row per category, one column per variant.
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ from typing import Any, Union
 import pandas as pd
 
 from shapepose.atomic import atomic_path
-from shapepose.categories import CATEGORIES, SHORT_NAMES
+from shapepose.categories import CATEGORIES, DATASET_CATEGORIES, SHORT_NAMES, short_name
 from shapepose.config import EMBEDDING_KINDS, Ablation
 from shapepose.errors import DataError
 from shapepose.reporting import published
 
-DATASET_LABELS: dict[str, str] = {"synth": "SynthPascal", "pascal3d": published.DATASET}
+DATASET_LABELS: dict[str, str] = {"synth": "SynthPascal", "pascal3d": published.DATASET,
+                                  "objectnet3d": "ObjectNet3D"}
 METHOD_LABELS: dict[str, str] = {"none": published.OURS_NO_EMBEDDING,
                                  "entangled": published.OURS_NO_DISENTANGLING,
                                  "disentangled": published.OURS}
@@ -233,12 +236,13 @@ def _read_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _check_categories(data: Mapping[str, Any], field: str, path: Path, keys: tuple[str, ...]) -> None:
+def _check_categories(data: Mapping[str, Any], field: str, path: Path, keys: tuple[str, ...],
+                      known: tuple[str, ...]) -> None:
     per_category = _get(data, field, path, "a mapping")
-    unknown = sorted(set(per_category) - set(CATEGORIES))
+    unknown = sorted(set(per_category) - set(known))
     if unknown:
         raise DataError(f"{path}: field '{field}' has unknown categories {unknown} "
-                        f"(expected keys among {list(CATEGORIES)})")
+                        f"(expected keys among {list(known)})")
     for cat in per_category:
         for key in keys:
             _get(data, f"{field}.{cat}.{key}", path)
@@ -270,8 +274,9 @@ def read_eval_metrics(path: str | Path, variant: str, ablation: Ablation,
     _get(data, "retrieval.method", path, "a string")
     if ablation.embedding != "none":
         _get(data, "retrieval.by_embedding.mean.top1", path)
-    _check_categories(data, "pose.per_category", path, ("med_err_deg", "acc_pi6"))
-    _check_categories(data, "retrieval.per_category", path, ("top1",))
+    known = DATASET_CATEGORIES[got_dataset]
+    _check_categories(data, "pose.per_category", path, ("med_err_deg", "acc_pi6"), known)
+    _check_categories(data, "retrieval.per_category", path, ("top1",), known)
     for subset in SUBSETS:
         for field in ("n", "pose.mean.med_err_deg", "pose.mean.acc_pi6", "retrieval.mean.top1"):
             _get(data, f"subsets.{subset}.{field}", path)
@@ -327,8 +332,28 @@ def _our_label_cells(v: VariantMetrics) -> tuple[str, str, str]:
     return v.method, v.name, v.dataset_label
 
 
+def _pascal_columns(variants: Sequence[VariantMetrics]) -> bool:
+    """Whether the per-category tables have one column per PASCAL3D+ category (else transposed)."""
+    return all(DATASET_CATEGORIES[v.dataset] == CATEGORIES for v in variants)
+
+
+def _present_categories(variants: Sequence[VariantMetrics], section: str) -> list[str]:
+    """The categories measured by any variant, in the dataset's order."""
+    present = {c for v in variants for c in v.data[section]["per_category"]}
+    return [c for c in DATASET_CATEGORIES[variants[0].dataset] if c in present]
+
+
+def _headers(first: tuple[str, ...], variants: Sequence[VariantMetrics]) -> tuple[tuple[str, ...],
+                                                                                  tuple[str, ...]]:
+    headers = (*first, *(v.name for v in variants))
+    return headers, tuple(latex_escape(h) for h in headers)
+
+
 def pose_comparison(variants: Sequence[VariantMetrics]) -> Table:
-    """Table 1 (category-agnostic): per-category MedErr and Acc_π/6, published rows beside ours."""
+    """Table 1 (category-agnostic): per-category MedErr and Acc_π/6, published rows beside ours
+    (transposed, without the PASCAL3D+ rows, for a dataset of other categories)."""
+    if not _pascal_columns(variants):
+        return _pose_by_category(variants)
     rows: list[tuple[Cell, ...]] = []
     groups: list[str] = []
     published_rows = {"med_err_deg": published.POSE_MED_ERR, "acc_pi6": published.POSE_ACC_PI6}
@@ -355,8 +380,55 @@ def pose_comparison(variants: Sequence[VariantMetrics]) -> Table:
                  headers, headers, tuple(rows), tuple(groups))
 
 
+def _pose_by_category(variants: Sequence[VariantMetrics]) -> Table:
+    """Table 1 transposed: a row per category (and Mean, Pooled) and metric, a column per variant."""
+    rows: list[tuple[Cell, ...]] = []
+    for key, header, _, cat_digits, mean_digits, _ in POSE_METRICS:
+        metric = header.split()[0]
+        for cat in _present_categories(variants, "pose"):
+            rows.append((metric, short_name(cat),
+                         *(Num(v.data["pose"]["per_category"].get(cat, {}).get(key), cat_digits)
+                           for v in variants)))
+        rows.append((metric, "Mean", *(Num(class_mean(
+            {c: x[key] for c, x in v.data["pose"]["per_category"].items()}), mean_digits)
+            for v in variants)))
+        rows.append((metric, "Pooled", *(Num(v.data["pose"]["pooled"][key], mean_digits)
+                                         for v in variants)))
+    headers, latex = _headers(("Metric", "Category"), variants)
+    return Table("pose_comparison",
+                 f"Pose estimation per category, category-agnostic (paper Table 1, transposed for "
+                 f"{variants[0].dataset_label}'s categories): one column per variant. Mean = class "
+                 "mean of the per-category values; Pooled = over all instances.",
+                 headers, latex, tuple(rows), tuple(str(k) for k in range(len(rows))))
+
+
+def _retrieval_by_category(variants: Sequence[VariantMetrics]) -> Table:
+    """Table 2 transposed: a row per category (and the means), a column per variant."""
+    retrieval = [v.data["retrieval"] for v in variants]
+    rows: list[tuple[Cell, ...]] = [("Retrieved by", *(r["method"] for r in retrieval))]
+    for cat in _present_categories(variants, "retrieval"):
+        rows.append((short_name(cat), *(Num(r["per_category"].get(cat, {}).get("top1"), 2)
+                                        for r in retrieval)))
+    rows.append(("Mean", *(Num(class_mean({c: x["top1"] for c, x in r["per_category"].items()}), 3)
+                           for r in retrieval)))
+    rows.append(("Pooled", *(Num(r["pooled"]["top1"], 3) for r in retrieval)))
+    rows.append(("Mean (embedding)", *(Num(r.get("by_embedding", {}).get("mean", {}).get("top1"), 3)
+                                       for r in retrieval)))
+    rows.append(("Mean (classifier)", *(Num(r["by_classifier"]["mean"]["top1"], 3)
+                                        for r in retrieval)))
+    headers, latex = _headers(("Category",), variants)
+    return Table("retrieval_comparison",
+                 f"3D model retrieval, Top-1 accuracy with ground-truth boxes (paper Table 2, "
+                 f"transposed for {variants[0].dataset_label}'s categories): one column per "
+                 "variant. Mean = class mean of the per-category values of the primary retrieval.",
+                 headers, latex, tuple(rows), tuple(str(k) for k in range(len(rows))))
+
+
 def retrieval_comparison(variants: Sequence[VariantMetrics]) -> Table:
-    """Table 2: per-category Top-1 retrieval of every variant, with the published rows."""
+    """Table 2: per-category Top-1 retrieval of every variant, with the published rows
+    (transposed, without the PASCAL3D+ rows, for a dataset of other categories)."""
+    if not _pascal_columns(variants):
+        return _retrieval_by_category(variants)
     rows: list[tuple[Cell, ...]] = []
     groups: list[str] = []
     for row in published.RETRIEVAL_TOP1:

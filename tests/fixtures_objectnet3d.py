@@ -23,6 +23,7 @@ import h5py
 import numpy as np
 import scipy.io
 import trimesh
+import fixtures_pascal3d
 from fixtures_pascal3d import EMPTY, cad_meshes, write_image, write_off
 
 CATEGORIES = ("aeroplane", "bed", "car")
@@ -166,20 +167,12 @@ def write_cads_mat(path: Path, meshes: dict[str, list[trimesh.Trimesh]],
 # --- the root ------------------------------------------------------------------------------------
 
 @dataclass
-class Fixture:
-    """A written root and what the reader must find in it."""
+class Fixture(fixtures_pascal3d.Fixture):
+    """A written root and what the reader must find in it; ``expected`` holds the annotated values
+    after the toolbox's fills (bbox, px, py and cad_index 1-based)."""
 
-    root: Path
-    categories: tuple[str, ...]
-    cad_counts: dict[str, int]
-    cad_meshes: dict[str, list[trimesh.Trimesh]]
-    # instance_id -> annotated values after the toolbox's fills (bbox, px, py, cad_index 1-based)
-    expected: dict[str, dict[str, Any]] = field(default_factory=dict)
-    drops: dict[str, int] = field(default_factory=dict)
     fills: dict[str, int] = field(default_factory=dict)
-    other_class: int = 0
     images_missing: int = 0
-    images_not_in_split: int = 0
 
 
 def _expect(fx: Fixture, image_id: str, index: int, split: str, obj: dict[str, Any],

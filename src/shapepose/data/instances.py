@@ -11,8 +11,9 @@ in a :class:`LoadReport`; ``prepare`` writes its summary to ``metrics/prepare.js
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,13 @@ import re
 import numpy as np
 import pandas as pd
 from PIL import Image
+from scipy.io.matlab import mat_struct
 
-from shapepose.data.matfile import field_of, numbers, scalar
+from shapepose.data.matfile import elements, field_of, load_mat, numbers, scalar, text
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
+
+log = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = (".jpg", ".JPEG", ".jpeg", ".JPG", ".png")
 ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
@@ -143,6 +147,71 @@ def flag(obj: Any, name: str, where: str, report: LoadReport) -> bool:
     return bool(scalar(value, where) != 0)
 
 
+def read_objects(path: Path, report: LoadReport) -> tuple[mat_struct, list[mat_struct]]:
+    """The ``record`` of an annotation file and its ``record.objects`` (counted and logged when
+    there are none); a DataError names the file and what is missing."""
+    mat = load_mat(path)
+    record = mat.get("record")
+    if not isinstance(record, mat_struct):
+        raise DataError(f"{path}: expected a struct variable 'record', found variables "
+                        f"{sorted(k for k in mat if not k.startswith('__'))}")
+    if "objects" not in record._fieldnames:
+        raise DataError(f"{path}: field 'record.objects' missing (expected the struct array of "
+                        "annotated objects)")
+    objects = elements(record.objects)
+    for index, obj in enumerate(objects):
+        if not isinstance(obj, mat_struct):
+            raise DataError(f"{path}: field 'record.objects' element {index + 1} is not a struct")
+    if not objects:
+        report.images_without_objects += 1
+        log.warning("%s: record without objects, skipped", path)
+    return record, objects
+
+
+DropReason = Callable[[mat_struct, int], "str | None"]
+Viewpoint = Callable[[mat_struct, int, np.ndarray], dict[str, float]]
+
+
+def object_rows(path: Path, objects: Sequence[mat_struct], image: Path, size: tuple[int, int], *,
+                root: Path, split: str, source: str, id_prefix: str, counts: Mapping[str, int],
+                drop_reason: DropReason, viewpoint: Viewpoint,
+                report: LoadReport) -> list[dict[str, Any]]:
+    """Table rows (all columns but ``shape_id`` and the rotation) of the objects of one record
+    whose class is a key of ``counts`` (the CAD models per category; others are counted as
+    ``other_class``). ``drop_reason(obj, index)`` says why an object has no pose (it is then
+    counted and skipped); ``viewpoint(obj, index, bbox)`` gives azimuth, elevation, theta,
+    distance, focal, viewport and the 1-based px, py."""
+    rows = []
+    for index, obj in enumerate(objects):
+        category = text(field_of(obj, "class")).strip()
+        if category not in counts:
+            report.other_class += 1
+            continue
+        reason = drop_reason(obj, index)
+        if reason is not None:
+            report.drops[category][reason] += 1
+            continue
+        cad_index = check_cad_index(obj.cad_index, object_where(path, index, "cad_index"),
+                                    counts[category], category, root / "CAD")
+        box_where = object_where(path, index, "bbox")
+        x1, y1, x2, y2 = voc_box(obj, box_where, *size, report)
+        view = viewpoint(obj, index, numbers(obj.bbox, box_where, 4))
+        rows.append({
+            "instance_id": f"{id_prefix}/{index}",
+            "image_path": image.relative_to(root).as_posix(),
+            "annotation_path": path.relative_to(root).as_posix(),
+            "category": category, "source": source, "split": split, "image_id": path.stem,
+            "object_index": index, "cad_index": cad_index,
+            "x1": x1, "y1": y1, "x2": x2, "y2": y2, "img_w": size[0], "img_h": size[1],
+            **{k: view[k] for k in ("azimuth", "elevation", "theta", "distance", "focal",
+                                    "viewport")},
+            "px": view["px"] - 1.0, "py": view["py"] - 1.0,
+            **{name: flag(obj, name, object_where(path, index, name), report)
+               for name in FLAG_FIELDS},
+        })
+    return rows
+
+
 def check_cad_index(value: Any, where: str, count: int, category: str, cad_dir: Path) -> int:
     """The 0-based CAD index of a 1-based ``cad_index`` field, checked against the category's
     ``count`` CAD models."""
@@ -213,6 +282,18 @@ def check_cad_indices(table: pd.DataFrame, counts: Mapping[str, int], root: Path
             raise DataError(f"{object_where(root / row.annotation_path, row.object_index, 'cad_index')}"
                             f": expected 1..{count} (CAD models of '{row.category}'), "
                             f"got {row.cad_index + 1}")
+
+
+def validate_table(table: pd.DataFrame, counts: Mapping[str, int], categories: Sequence[str],
+                   root: Path, no_test: Callable[[str], str]) -> None:
+    """Check a table before it is used: every category has test instances (else a DataError with
+    the reader's message ``no_test(category)``), every ``cad_index`` lies within its category's
+    ``counts`` CAD models."""
+    tested = set(table.loc[table["split"] == "test", "category"])
+    for category in categories:
+        if category not in tested:
+            raise DataError(no_test(category))
+    check_cad_indices(table, counts, root)
 
 
 def hold_out_categories(table: pd.DataFrame, novel: Sequence[str]) -> tuple[pd.DataFrame,

@@ -40,9 +40,9 @@ from scipy.io.matlab import mat_struct
 from tqdm import tqdm
 
 from shapepose.categories import OBJECTNET3D_CATEGORIES
-from shapepose.data.instances import (FLAG_FIELDS, LoadReport, check_cad_index, check_cad_indices,
-                                      find_image, finish_table, flag, image_size, object_where,
-                                      ordered_categories, read_image_list, voc_box, with_report)
+from shapepose.data.instances import (LoadReport, find_image, finish_table, image_size,
+                                      object_rows, object_where, ordered_categories,
+                                      read_image_list, read_objects, validate_table, with_report)
 from shapepose.data.matfile import (elements, field_of, load_mat, numbers, scalar, text,
                                     variable_sizes)
 from shapepose.data.meshes import CadModel, load_off, mesh_from_struct, numbered_off_files
@@ -205,60 +205,24 @@ def _view(obj: Any, bbox: np.ndarray, path: Path, index: int,
     return view
 
 
-def _read_record(path: Path, split: str, list_file: Path, root: Path, wanted: set[str],
-                 counts: dict[str, int], report: LoadReport) -> list[dict[str, Any]]:
-    """The kept objects of one annotation file, as table rows (without shape_id and rotation)."""
-    mat = load_mat(path)
-    record = mat.get("record")
-    if not isinstance(record, mat_struct):
-        raise DataError(f"{path}: expected a struct variable 'record', found variables "
-                        f"{sorted(k for k in mat if not k.startswith('__'))}")
-    if "objects" not in record._fieldnames:
-        raise DataError(f"{path}: field 'record.objects' missing (expected the struct array of "
-                        "annotated objects)")
-    objects = elements(record.objects)
+def _read_record(path: Path, split: str, list_file: Path, root: Path, counts: dict[str, int],
+                 report: LoadReport) -> list[dict[str, Any]]:
+    """The kept objects of one annotation file, as table rows (without shape_id and rotation);
+    none when the image file is missing (counted)."""
+    record, objects = read_objects(path, report)
     if not objects:
-        report.images_without_objects += 1
         return []
-    image_id = path.stem
-    image = find_image(root / "Images", image_id, text(field_of(record, "filename")))
+    image = find_image(root / "Images", path.stem, text(field_of(record, "filename")))
     if image is None:
         report.images_missing += 1
         log.warning("%s: image file missing (image %s is listed in %s), its objects skipped",
-                    root / "Images" / f"{image_id}.JPEG", image_id, list_file)
+                    root / "Images" / f"{path.stem}.JPEG", path.stem, list_file)
         return []
-    width, height = image_size(record, image, path)
-    rows = []
-    for index, obj in enumerate(objects):
-        if not isinstance(obj, mat_struct):
-            raise DataError(f"{path}: field 'record.objects' element {index + 1} is not a struct")
-        category = text(field_of(obj, "class")).strip()
-        if category not in wanted:
-            report.other_class += 1
-            continue
-        reason = _drop_reason(obj, path, index)
-        if reason is not None:
-            report.drops[category][reason] += 1
-            continue
-        cad_index = check_cad_index(obj.cad_index, object_where(path, index, "cad_index"),
-                                    counts[category], category, root / "CAD")
-        box_where = object_where(path, index, "bbox")
-        x1, y1, x2, y2 = voc_box(obj, box_where, width, height, report)
-        view = _view(obj, numbers(obj.bbox, box_where, 4), path, index, report)
-        rows.append({
-            "instance_id": f"{image_id}/{index}",
-            "image_path": image.relative_to(root).as_posix(),
-            "annotation_path": path.relative_to(root).as_posix(),
-            "category": category, "source": SOURCE, "split": split, "image_id": image_id,
-            "object_index": index, "cad_index": cad_index,
-            "x1": x1, "y1": y1, "x2": x2, "y2": y2, "img_w": width, "img_h": height,
-            **{k: view[k] for k in ("azimuth", "elevation", "theta", "distance", "focal",
-                                    "viewport")},
-            "px": view["px"] - 1.0, "py": view["py"] - 1.0,
-            **{name: flag(obj, name, object_where(path, index, name), report)
-               for name in FLAG_FIELDS},
-        })
-    return rows
+    return object_rows(path, objects, image, image_size(record, image, path), root=root,
+                       split=split, source=SOURCE, id_prefix=path.stem, counts=counts,
+                       drop_reason=lambda obj, index: _drop_reason(obj, path, index),
+                       viewpoint=lambda obj, index, bbox: _view(obj, bbox, path, index, report),
+                       report=report)
 
 
 def _annotation_jobs(root: Path, report: LoadReport) -> list[tuple[str, Path, Path]]:
@@ -301,7 +265,7 @@ def load_instances_with_report(root: str | Path, categories: Iterable[str] | Non
     report.annotation_files = len(jobs)
     rows: list[dict[str, Any]] = []
     for split, path, list_file in tqdm(jobs, desc="annotations", unit="file", disable=None):
-        rows.extend(_read_record(path, split, list_file, root, set(wanted), counts, report))
+        rows.extend(_read_record(path, split, list_file, root, counts, report))
     table = finish_table(rows, OBJECTNET3D_CATEGORIES, counts)
     log.info("read %d annotation files under %s: kept %d objects, ignored %d of other classes, "
              "dropped %s, filled %s, skipped %d images without their file, clipped %d boxes",
@@ -321,9 +285,6 @@ def validate_instances(table: pd.DataFrame, counts: dict[str, int], categories: 
     """Check a table before it is used: every category has test instances, every ``cad_index``
     lies within its category's CAD list. Raises DataError naming the file and field."""
     root = Path(root)
-    for category in categories:
-        if not ((table["category"] == category) & (table["split"] == "test")).any():
-            raise DataError(f"{root / 'Image_sets' / 'val.txt'}: no test instance of '{category}' "
-                            "(expected objects of that class with a viewpoint and a CAD index in "
-                            "the images of the val list)")
-    check_cad_indices(table, counts, root)
+    validate_table(table, counts, categories, root, lambda category: (
+        f"{root / 'Image_sets' / 'val.txt'}: no test instance of '{category}' (expected objects "
+        "of that class with a viewpoint and a CAD index in the images of the val list)"))

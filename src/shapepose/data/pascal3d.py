@@ -22,10 +22,9 @@ from scipy.io.matlab import mat_struct
 from tqdm import tqdm
 
 from shapepose.categories import CATEGORIES
-from shapepose.data.instances import (FLAG_FIELDS, ROTATION_COLUMNS, LoadReport, check_cad_index,
-                                      check_cad_indices, find_image, finish_table, flag,
-                                      image_size, object_where, ordered_categories,
-                                      read_image_list, voc_box, with_report)
+from shapepose.data.instances import (ROTATION_COLUMNS, LoadReport, find_image, finish_table,
+                                      image_size, object_rows, object_where, ordered_categories,
+                                      read_image_list, read_objects, validate_table, with_report)
 from shapepose.data.matfile import elements, field_of, load_mat, scalar, text, variable_sizes
 from shapepose.data.meshes import CadModel, load_off, mesh_from_struct, numbered_off_files
 from shapepose.errors import DataError
@@ -139,55 +138,23 @@ def _drop_reason(obj: Any) -> str | None:
 def _read_record(path: Path, category: str, source: str, split: str, list_file: Path, root: Path,
                  cad_count: int, report: LoadReport) -> list[dict[str, Any]]:
     """The kept objects of one annotation file, as table rows (without shape_id and rotation)."""
-    mat = load_mat(path)
-    record = mat.get("record")
-    if not isinstance(record, mat_struct):
-        raise DataError(f"{path}: expected a struct variable 'record', found variables "
-                        f"{sorted(k for k in mat if not k.startswith('__'))}")
-    if "objects" not in record._fieldnames:
-        raise DataError(f"{path}: field 'record.objects' missing (expected the struct array of "
-                        "annotated objects)")
-    objects = elements(record.objects)
+    record, objects = read_objects(path, report)
     if not objects:
-        report.images_without_objects += 1
-        log.warning("%s: record without objects, skipped", path)
         return []
-    image_id = path.stem
     folder = f"{category}_{source}"
-    image = _image_file(root, folder, image_id, text(field_of(record, "filename")), path, list_file)
-    width, height = image_size(record, image, path)
-    drops = report.drops.setdefault(category, Counter())
-    rows = []
-    for index, obj in enumerate(objects):
-        if not isinstance(obj, mat_struct):
-            raise DataError(f"{path}: field 'record.objects' element {index + 1} is not a struct")
-        if text(field_of(obj, "class")).strip() != category:
-            report.other_class += 1
-            continue
-        reason = _drop_reason(obj)
-        if reason is not None:
-            drops[reason] += 1
-            continue
-        cad_index = check_cad_index(obj.cad_index, object_where(path, index, "cad_index"),
-                                    cad_count, category, root / "CAD")
-        x1, y1, x2, y2 = voc_box(obj, object_where(path, index, "bbox"), width, height, report)
-        vp = obj.viewpoint
-        view = {name: scalar(getattr(vp, name), object_where(path, index, f"viewpoint.{name}"))
+    image = _image_file(root, folder, path.stem, text(field_of(record, "filename")), path,
+                        list_file)
+
+    def viewpoint(obj: Any, index: int, bbox: np.ndarray) -> dict[str, float]:
+        return {name: scalar(getattr(obj.viewpoint, name),
+                             object_where(path, index, f"viewpoint.{name}"))
                 for name in CONTINUOUS_FIELDS}
-        rows.append({
-            "instance_id": f"{folder}/{image_id}/{index}",
-            "image_path": image.relative_to(root).as_posix(),
-            "annotation_path": path.relative_to(root).as_posix(),
-            "category": category, "source": source, "split": split, "image_id": image_id,
-            "object_index": index, "cad_index": cad_index,
-            "x1": x1, "y1": y1, "x2": x2, "y2": y2, "img_w": width, "img_h": height,
-            **{k: view[k] for k in ("azimuth", "elevation", "theta", "distance", "focal",
-                                    "viewport")},
-            "px": view["px"] - 1.0, "py": view["py"] - 1.0,
-            **{name: flag(obj, name, object_where(path, index, name), report)
-               for name in FLAG_FIELDS},
-        })
-    return rows
+
+    return object_rows(path, objects, image, image_size(record, image, path), root=root,
+                       split=split, source=source, id_prefix=f"{folder}/{path.stem}",
+                       counts={category: cad_count},
+                       drop_reason=lambda obj, index: _drop_reason(obj),
+                       viewpoint=viewpoint, report=report)
 
 
 # --- CAD -----------------------------------------------------------------------------------------
@@ -296,11 +263,7 @@ def validate_instances(table: pd.DataFrame, counts: dict[str, int], categories: 
     """Check a table before it is used: every category has test instances, every ``cad_index``
     lies within its category's CAD list. Raises DataError naming the file and field."""
     root = Path(root)
-    for category in categories:
-        test = table[(table["category"] == category) & (table["split"] == "test")]
-        if test.empty:
-            raise DataError(f"{root / 'Annotations' / f'{category}_pascal'}: field 'objects': no "
-                            f"test instance of '{category}' (expected objects of that class with a "
-                            f"continuous viewpoint in images of the VOC val list "
-                            f"{VOC_MAIN / f'{category}_val.txt'})")
-    check_cad_indices(table, counts, root)
+    validate_table(table, counts, categories, root, lambda category: (
+        f"{root / 'Annotations' / f'{category}_pascal'}: field 'objects': no test instance of "
+        f"'{category}' (expected objects of that class with a continuous viewpoint in images of "
+        f"the VOC val list {VOC_MAIN / f'{category}_val.txt'})"))

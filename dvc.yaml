@@ -15,6 +15,7 @@ stages:
       - synth
     outs:
       - data/synth
+      - data/synth_shifted
       - reports/figures/synth_samples.png:
           cache: false
       - reports/synth_stats.md:
@@ -27,14 +28,18 @@ stages:
       - src/shapepose/data/pascal3d.py
       - src/shapepose/data/crops.py
       - src/shapepose/data/meshes.py
+      - src/shapepose/data/prepared.py
       - ${data.root}
+      - data/synth_shifted
     params:
       - data
       - prepare
+      - synth.shifted_images
     outs:
       - data/prepared/instances.parquet
       - data/prepared/crops.npy
       - data/prepared/cad
+      - data/prepared/shifted
     metrics:
       - metrics/prepare.json:
           cache: false
@@ -170,6 +175,7 @@ stages:
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
         - data/prepared/cad
+        - data/prepared/shifted
       params:
         - ablations.${key}
         - data.categories

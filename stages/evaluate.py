@@ -1,4 +1,5 @@
-"""DVC stage `evaluate@<variant>`: predictions for every test instance and the protocol's metrics."""
+"""DVC stage `evaluate@<variant>`: predictions for every test instance and the protocol's metrics,
+on the test split and, where ``prepare`` made one, on the appearance-shifted split (key ``shifted``)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ from shapepose.evaluation.metrics import error_cdf
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.train.runtime import resolve_dtype, select_device, set_threads
 
+PREPARED = Path("data/prepared")
+SHIFTED = "shifted"
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
@@ -24,23 +28,33 @@ def main() -> None:
     set_threads(cfg.device.workers)
     device = select_device()
     trained = load_regressor(Path("models/regressor") / args.variant, device)
-    data = load_prepared("data/prepared")
-    pred, metrics = evaluate_variant(trained, data, list(cfg.data.categories),
-                                     cfg.regressor.batch_size,
-                                     resolve_dtype(cfg.device.precision, device), device)
+    dtype = resolve_dtype(cfg.device.precision, device)
+    categories = list(cfg.data.categories)
+    data = load_prepared(PREPARED)
+    pred, metrics = evaluate_variant(trained, data, categories, cfg.regressor.batch_size, dtype, device)
+    method = "classifier" if ablation.embedding == "none" else "embedding"
     summary = {"variant": args.variant, "embedding": ablation.embedding, "bins": ablation.bins,
                "dataset": cfg.data.name, **metrics}
-    summary["retrieval"] = {"method": "classifier" if ablation.embedding == "none" else "embedding",
-                            **summary["retrieval"]}
+    summary["retrieval"] = {"method": method, **summary["retrieval"]}
+    shifted = None
+    if (PREPARED / SHIFTED / "instances.parquet").is_file():
+        shifted, s_metrics = evaluate_variant(trained, load_prepared(PREPARED, SHIFTED), categories,
+                                              cfg.regressor.batch_size, dtype, device)
+        summary[SHIFTED] = {"n": s_metrics["n"], "pose": s_metrics["pose"],
+                            "retrieval": {"method": method, **s_metrics["retrieval"]}}
     with atomic_path(Path("data/eval") / args.variant, directory=True) as tmp:
         pred.to_parquet(tmp / "predictions.parquet", index=False)
+        if shifted is not None:
+            shifted.to_parquet(tmp / f"{SHIFTED}_predictions.parquet", index=False)
     cdf_path = Path("metrics/eval/cdf") / f"{args.variant}.csv"
     with atomic_path(cdf_path) as tmp:
         error_cdf(pred.loc[pred["in_default"], "rot_err_deg"].to_numpy()).to_csv(tmp, index=False)
     write_json(Path("metrics/eval") / f"{args.variant}.json", summary)
-    m = metrics["pose"]["mean"]
-    print(f"{args.variant}: MedErr {m['med_err_deg']}, Acc_pi/6 {m['acc_pi6']}, "
-          f"Top-1 {metrics['retrieval']['mean']['top1']}")
+    for name, figures in (("test", summary), (SHIFTED, summary.get(SHIFTED))):
+        if figures is not None:
+            m = figures["pose"]["mean"]
+            print(f"{args.variant} ({name}): MedErr {m['med_err_deg']:.1f}, Acc_pi/6 {m['acc_pi6']:.3f}, "
+                  f"Top-1 {figures['retrieval']['mean']['top1']:.3f}")
 
 
 if __name__ == "__main__":

@@ -140,3 +140,29 @@ def test_overlay_blends_on_silhouette_only() -> None:
     assert changed.sum() > 200
     assert not changed[:5].any() and not changed[:, :5].any()
     assert np.array_equal(image, np.full((120, 160, 3), 30, np.uint8))
+
+
+def _cylinder_item(smooth: bool, sections: int = 48) -> RenderItem:
+    mesh = trimesh.creation.cylinder(radius=0.3, height=0.6, sections=sections)
+    return RenderItem(np.asarray(mesh.vertices), np.asarray(mesh.faces), euler_to_matrix(30.0, 10.0, 0.0),
+                      4.0, W / 2, H / 2, colors=(0.8, 0.5, 0.3), smooth=smooth)
+
+
+def test_smooth_shading_keeps_silhouettes_and_sharp_edges(renderer: Renderer) -> None:
+    flat, smooth = (renderer.render([_cylinder_item(s)]) for s in (False, True))
+    assert np.array_equal(flat.instance, smooth.instance)
+    box = trimesh.creation.box((0.5, 0.3, 0.4))
+    items = [RenderItem(np.asarray(box.vertices), np.asarray(box.faces), euler_to_matrix(40.0, 20.0, 5.0),
+                        4.0, W / 2, H / 2, colors=(0.2, 0.6, 0.9), smooth=s) for s in (False, True)]
+    flat_box, smooth_box = (renderer.render([it]) for it in items)
+    assert np.array_equal(flat_box.color, smooth_box.color)   # every box edge is a crease
+
+
+def test_smooth_shading_removes_facet_steps(renderer: Renderer) -> None:
+    steps = []
+    for smooth in (False, True):
+        result = renderer.render([_cylinder_item(smooth, sections=12)])
+        grey = result.color.astype(np.float64).mean(axis=2)
+        inside = (result.instance[:, 1:] == 1) & (result.instance[:, :-1] == 1)
+        steps.append(np.abs(np.diff(grey, axis=1))[inside].max())
+    assert steps[1] < 0.5 * steps[0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -12,9 +13,13 @@ import trimesh
 
 from shapepose.categories import CAD_COUNTS, CATEGORIES
 from shapepose.config import SynthConfig
+from shapepose.data.pascal3d import load_instances
 from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, model_count
-from shapepose.synth.generate import generate_dataset, plan_jobs
-from shapepose.synth.scenes import background, photos, sample_viewpoint
+from shapepose.synth.backgrounds import (DEFAULT_KINDS, HELD_OUT_KINDS, RANDOMIZED_KINDS, background,
+                                         photos)
+from shapepose.synth.generate import generate_dataset, plan_jobs, plan_shifted_jobs
+from shapepose.synth.looks import LOOKS, PAINT_SCHEMES, paint
+from shapepose.synth.scenes import sample_viewpoint
 
 # (category, keypoint that must be higher, keypoint that must be lower)
 ABOVE = [("car", "upper_left_windshield", "left_front_wheel"), ("bottle", "mouth", "bottom"),
@@ -117,13 +122,43 @@ def test_viewpoint_priors_are_biased() -> None:
         assert ((ang[:, 0] >= 0) & (ang[:, 0] < 360)).all()
 
 
-def test_backgrounds_are_never_flat() -> None:
-    assert len(photos()) >= 10
+def test_uniform_azimuth_keeps_the_elevation_prior() -> None:
+    rng = np.random.default_rng(0)
+    car = np.array([sample_viewpoint("car", rng, uniform_azimuth=True) for _ in range(4000)])
+    counts, _ = np.histogram(car[:, 0], bins=8, range=(0, 360))
+    assert counts.min() > 0.8 * len(car) / 8          # flat, where the prior peaks at 0/90/180/270
+    assert abs(np.median(car[:, 1]) - 7) < 3
+
+
+@pytest.mark.parametrize("look", sorted(LOOKS))
+def test_backgrounds_are_never_flat(look: str) -> None:
     rng = np.random.default_rng(3)
-    for _ in range(10):
-        img = background(rng, 96, 72)
+    for _ in range(12):
+        img = background(rng, 96, 72, LOOKS[look].surfaces)
         assert img.shape == (72, 96, 3) and img.dtype == np.uint8
         assert img.reshape(-1, 3).std(axis=0).max() > 3
+
+
+def test_the_shifted_look_holds_out_its_surfaces() -> None:
+    assert len(photos("training")) >= 10 and len(photos("held_out")) >= 5
+    training = {p.tobytes()[:4096] for p in photos("training")}
+    assert not training & {p.tobytes()[:4096] for p in photos("held_out")}
+    trained_on = set(LOOKS["randomized"].surfaces.kinds) | set(LOOKS["default"].surfaces.kinds)
+    assert set(LOOKS["shifted"].surfaces.kinds) == set(HELD_OUT_KINDS) and not trained_on & set(HELD_OUT_KINDS)
+    assert LOOKS["shifted"].surfaces.photos == "held_out" and LOOKS["randomized"].surfaces.photos == "training"
+    assert set(DEFAULT_KINDS) < set(RANDOMIZED_KINDS)
+
+
+@pytest.mark.parametrize("scheme", PAINT_SCHEMES)
+def test_paint_schemes(database, scheme: str) -> None:
+    model = database["car"][0]
+    colours = paint(model, model.vertices, model.face_parts, np.random.default_rng(1), scheme)
+    assert colours.shape == (len(model.faces), 3) and (colours >= 0).all() and (colours <= 1).all()
+    spread = colours.max(axis=0) - colours.min(axis=0)
+    if scheme == "plain":      # one colour, up to the per-face grain (at most +-10 %)
+        assert (colours / np.maximum(colours.mean(axis=0), 1e-6)).std(axis=0).max() < 0.07
+    else:
+        assert spread.max() > 0.2
 
 
 def _tree_digest(root: Path) -> str:
@@ -154,10 +189,35 @@ def test_same_seed_identical_files_any_worker_count(tiny, tmp_path: Path) -> Non
     assert _tree_digest(out) != _tree_digest(other)
 
 
+def test_test_split_is_the_same_whatever_the_training_split(tiny, tmp_path: Path) -> None:
+    out, _ = tiny
+    bigger = dataclasses.replace(TINY, train_images=TINY.train_images + 9)
+    other = tmp_path / "bigger"
+    stats = generate_dataset(bigger, CATS, 0, other, workers=1)
+    test_ids = {img["image_id"] for img in stats["images"] if img["split"] == "test"}
+    main = "PASCAL/VOCdevkit/VOC2012/ImageSets/Main"
+    files = [p.relative_to(out) for p in sorted(out.rglob("*")) if p.is_file()
+             and (p.stem in test_ids or (p.parent == out / main and p.stem.endswith("val")))]
+    assert len(files) >= 2 * len(test_ids) + len(CATS) + 1
+    for rel in files:   # test images, their annotations and the VOC val lists, byte for byte
+        assert (out / rel).read_bytes() == (other / rel).read_bytes(), rel
+    assert plan_jobs(bigger, CATS, 0)[-TINY.test_images:] == plan_jobs(TINY, CATS, 0)[-TINY.test_images:]
+
+
+def test_shifted_root(tmp_path: Path) -> None:
+    shifted_cfg = dataclasses.replace(TINY, shifted_images=8)
+    stats = generate_dataset(shifted_cfg, CATS, 0, tmp_path / "shifted", workers=1, shifted=True)
+    assert {j.look for j in plan_shifted_jobs(shifted_cfg, CATS)} == {"shifted"}
+    assert all(img["split"] == "test" for img in stats["images"]) and len(stats["images"]) == 8
+    reader_table = load_instances(tmp_path / "shifted", CATS)
+    assert set(reader_table.split) == {"test"} and len(reader_table) > 0
+
+
 def test_layout_and_splits(tiny) -> None:
     out, stats = tiny
     jobs = plan_jobs(TINY, CATS, 0)
     assert len(jobs) == 24 and all(j.split == "test" for j in jobs[14:])
+    assert {j.look for j in jobs[:14]} == {TINY.train_look} and {j.look for j in jobs[14:]} == {"default"}
     assert {j.source for j in jobs[:14]} == {"imagenet", "pascal"}
     main = out / "PASCAL/VOCdevkit/VOC2012/ImageSets/Main"
     for cat in CATS:
@@ -206,9 +266,8 @@ def test_annotation_nesting_and_cad_mat(tiny) -> None:
 
 
 def test_official_reader_reads_the_generation(tiny) -> None:
-    reader = pytest.importorskip("shapepose.data.pascal3d")
     out, stats = tiny
-    table = reader.load_instances(out, CATS)
+    table = load_instances(out, CATS)
     posed = [(img, o) for img in stats["images"] for o in img["objects"] if o["azimuth"] is not None]
     assert len(table) == len(posed)
     assert set(table.split) == {"train", "test"}

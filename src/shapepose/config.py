@@ -22,6 +22,7 @@ EMBEDDING_KINDS = ("disentangled", "entangled")
 VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
 BACKBONES = ("resnet10", "resnet18", "resnet34", "resnet50")
 PRECISIONS = ("fp32", "bf16", "auto")
+TRAIN_LOOKS = ("default", "randomized")   # shapepose.synth.looks: the training split's look
 
 
 class ConfigError(ValueError):
@@ -49,6 +50,8 @@ class SynthConfig:
     height: int = 240
     max_objects: int = 3
     cad_scale: int = 1
+    train_look: str = "randomized"
+    shifted_images: int = 600
 
 
 @dataclass
@@ -141,6 +144,9 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
         value = getattr(cfg.synth, name)
         _check(value >= 1, f"synth.{name}", ">= 1", value)
+    _check(cfg.synth.train_look in TRAIN_LOOKS, "synth.train_look", f"one of {TRAIN_LOOKS}",
+           cfg.synth.train_look)
+    _check(cfg.synth.shifted_images >= 0, "synth.shifted_images", ">= 0", cfg.synth.shifted_images)
     _check(cfg.prepare.crop_size >= 16, "prepare.crop_size", ">= 16", cfg.prepare.crop_size)
     _check(0 <= cfg.prepare.crop_margin < 1, "prepare.crop_margin", "in [0, 1)", cfg.prepare.crop_margin)
     _check(len(cfg.bins.sizes) > 0 and all(n >= 1 for n in cfg.bins.sizes), "bins.sizes",

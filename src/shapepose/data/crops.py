@@ -82,8 +82,8 @@ def read_rgb(path: Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int,
-                     margin: float) -> tuple[np.ndarray, np.ndarray]:
+def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int, margin: float,
+                     out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Crops ``(N, size, size, 3)`` uint8 RGB in table row order and their boxes ``(N, 3)``.
 
     Row ``i``'s box is ``(cx, cy, side)`` from :func:`square_boxes`; its cache pixel ``(u, v)``
@@ -92,11 +92,16 @@ def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int,
 
     ``df`` needs ``image_path`` (relative to ``root``), ``img_w``, ``img_h`` and the box columns.
     Each image is decoded once, however many objects it holds; an image whose decoded size differs
-    from the annotated ``img_w x img_h`` is an error naming the file.
+    from the annotated ``img_w x img_h`` is an error naming the file. ``out`` (e.g. a memory-mapped
+    ``.npy`` of that shape) receives the crops instead of a new in-memory array, so that a large
+    cache is written to disk as it is made.
     """
     root = Path(root)
     boxes = square_boxes(df, margin)
-    crops = np.zeros((len(df), size, size, 3), dtype=np.uint8)
+    shape = (len(df), size, size, 3)
+    if out is not None and (out.shape != shape or out.dtype != np.uint8):
+        raise ValueError(f"crop cache: expected a uint8 array of shape {shape}, got {out.dtype} {out.shape}")
+    crops = np.zeros(shape, dtype=np.uint8) if out is None else out
     groups = df.groupby("image_path", sort=True).indices
     for image_path, rows in tqdm(groups.items(), desc="crops", unit="image", disable=None):
         image = read_rgb(root / image_path)

@@ -1,4 +1,9 @@
-"""Reading the ``prepare`` stage's products: the instance table, the crop cache, the CAD index."""
+"""The ``prepare`` stage's products: the instance table, the crop cache, the CAD index.
+
+``data/prepared/`` holds the main dataset (``instances.parquet``, ``crops.npy``, ``cad/``); an extra
+test set in the same format (SynthPascal's appearance-shifted split) sits in a subfolder with its own
+table and crops and shares ``cad/``.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +16,8 @@ import numpy as np
 import pandas as pd
 import torch
 
+from shapepose.data.crops import build_crop_cache
+from shapepose.data.meshes import CadModel
 from shapepose.errors import DataError
 
 ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
@@ -41,15 +48,17 @@ def cad_index(cad_dir: str | Path) -> tuple[int, str]:
     return len(json.loads(raw)), hashlib.sha256(raw).hexdigest()[:16]
 
 
-def load_prepared(prepared_dir: str | Path = "data/prepared") -> Prepared:
-    """Load the table and crop cache and check they agree."""
+def load_prepared(prepared_dir: str | Path = "data/prepared", subset: str | None = None) -> Prepared:
+    """Load the table and crop cache (of ``subset``, a subfolder, when given; the CAD index is the
+    main one) and check they agree. The crops stay memory-mapped: a batch reads only its rows."""
     prepared_dir = Path(prepared_dir)
-    table_path, crops_path = prepared_dir / "instances.parquet", prepared_dir / "crops.npy"
+    folder = prepared_dir if subset is None else prepared_dir / subset
+    table_path, crops_path = folder / "instances.parquet", folder / "crops.npy"
     for path in (table_path, crops_path):
         if not path.is_file():
             raise DataError(f"{path}: missing (run the `prepare` stage first)")
     table = pd.read_parquet(table_path)
-    crops = np.load(crops_path)
+    crops = np.load(crops_path, mmap_mode="c")
     if crops.ndim != 4 or crops.shape[0] != len(table) or crops.shape[3] != 3:
         raise DataError(f"{crops_path}: expected ({len(table)}, S, S, 3) crops aligned with "
                         f"{table_path}, got shape {crops.shape}")
@@ -57,3 +66,33 @@ def load_prepared(prepared_dir: str | Path = "data/prepared") -> Prepared:
     return Prepared(table=table.reset_index(drop=True), crops=torch.from_numpy(crops),
                     cache_boxes=table[["crop_cx", "crop_cy", "crop_side"]].to_numpy(np.float64),
                     n_shapes=n_shapes, cad_fingerprint=fingerprint)
+
+
+def write_split(root: str | Path, table: pd.DataFrame, crop_size: int, crop_margin: float,
+                table_path: Path, crops_path: Path) -> pd.DataFrame:
+    """Write a split's crop cache to ``crops_path`` (a ``.npy`` memory-mapped while it is filled, so
+    a large cache never sits in memory) and its instance table, with the crop boxes, to
+    ``table_path``; returns that table. The caller makes both paths atomic."""
+    crops = np.lib.format.open_memmap(crops_path, mode="w+", dtype=np.uint8,
+                                      shape=(len(table), crop_size, crop_size, 3))
+    _, boxes = build_crop_cache(root, table, crop_size, crop_margin, out=crops)
+    crops.flush()
+    del crops
+    table = table.assign(crop_cx=boxes[:, 0], crop_cy=boxes[:, 1], crop_side=boxes[:, 2])
+    table.to_parquet(table_path, index=False)
+    return table
+
+
+def check_same_cad(models: list[CadModel], reference: list[CadModel], root: str | Path) -> None:
+    """An extra test root must hold the main root's CAD models (the same shape ids); DataError
+    naming the root's CAD folder and the first model that differs."""
+    if len(models) != len(reference):
+        raise DataError(f"{Path(root) / 'CAD'}: {len(models)} CAD models, expected the {len(reference)} "
+                        "of the main data root")
+    for ours, theirs in zip(models, reference):
+        same = (ours.category == theirs.category and ours.mesh.vertices.shape == theirs.mesh.vertices.shape
+                and np.array_equal(ours.mesh.vertices, theirs.mesh.vertices)
+                and np.array_equal(ours.mesh.faces, theirs.mesh.faces))
+        if not same:
+            raise DataError(f"{Path(root) / 'CAD' / ours.category}: model {ours.cad_index + 1} differs "
+                            "from the main data root's (expected the same CAD database)")

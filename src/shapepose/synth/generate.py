@@ -1,15 +1,21 @@
 """Generating the whole SynthPascal dataset, in parallel and deterministically, and its summary.
 
-Image ``i`` draws everything from ``np.random.default_rng([seed, i])``, so the output does not depend
-on the number of workers. Images ``0 .. train_images-1`` are the training split: most are ImageNet-
-style single-category images under ``{cat}_imagenet`` (listed in ``Image_sets``), about a third are
-VOC ``train`` images under ``{cat}_pascal``; the test images are VOC ``val`` images under
-``{cat}_pascal``, where co-occurring categories may share an image (one file per category folder).
+Image ``k`` of a split draws everything from ``np.random.default_rng([seed, stream, k])`` with one
+stream per split, so the output does not depend on the number of workers, and the test split does
+not change when the training split grows. The training split: most images are ImageNet-style
+single-category images under ``{cat}_imagenet`` (listed in ``Image_sets``), about a third are VOC
+``train`` images under ``{cat}_pascal``; the test images are VOC ``val`` images under ``{cat}_pascal``,
+where co-occurring categories may share an image (one file per category folder). The training split
+is drawn with the look ``synth.train_look``, the test split with the ``default`` look.
+
+The appearance-shifted split is a root of its own in the same format (only VOC ``val`` images, the
+same CAD models), drawn with the ``shifted`` look (``shapepose.synth.looks``).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -24,6 +30,7 @@ from shapepose.atomic import atomic_path
 from shapepose.config import SynthConfig
 from shapepose.synth import render
 from shapepose.synth.cad import CadModel, build_database
+from shapepose.synth.looks import look
 from shapepose.synth.scenes import composite_scene, plan_scene, render_scene
 from shapepose.synth.writer import ObjectAnnotation, write_annotation, write_cad, write_image_sets
 
@@ -32,19 +39,23 @@ SYNSETS = {"aeroplane": "n02691156", "bicycle": "n02834778", "boat": "n02858304"
            "motorbike": "n03790512", "sofa": "n04256520", "train": "n04468005", "tvmonitor": "n03211117"}
 VOC_TRAIN_FRACTION = 0.3
 IMAGENET_VAL_EVERY = 5
+STREAMS = {"train": 0, "test": 1, "shifted": 2}   # one random stream per split
+TEST_ID_BASE = 500000    # VOC-style ids of test images start here, apart from the training ids
 STEPS = ("build", "render", "composite", "encode", "write")
 
 
 @dataclass(frozen=True)
 class Job:
-    """What image ``index`` is: its split, main category and where it goes."""
+    """What image ``index`` of its split is: main category, where it goes and how it looks."""
 
-    index: int
-    split: str          # "train" | "test"
+    index: int          # 0-based within the split
+    split: str          # "train" | "test" (the shifted split is the test split of its own root)
+    stream: int         # the split's random stream (STREAMS)
     category: str
     source: str         # "imagenet" | "pascal"
     image_id: str
     list_split: str     # imagenet: train | val (both used for training); pascal: VOC train | val
+    look: str           # shapepose.synth.looks.LOOKS key
 
 
 @dataclass(frozen=True)
@@ -58,22 +69,35 @@ class Settings:
     out_dir: str
 
 
+def _voc_id(local: int, base: int) -> str:
+    return f"{2008 + local % 5}_{base + local:06d}"
+
+
 def plan_jobs(cfg: SynthConfig, categories: list[str], seed: int) -> list[Job]:
-    """The image list: train images first, then test images, categories in turn."""
+    """The image list of the main root: train images first, then test images, categories in turn."""
     jobs = []
-    for index in range(cfg.train_images + cfg.test_images):
-        train = index < cfg.train_images
-        local = index if train else index - cfg.train_images
+    stream = STREAMS["train"]
+    for local in range(cfg.train_images):
         category = categories[local % len(categories)]
-        rng = np.random.default_rng([seed, index, 1])
-        if train and rng.random() >= VOC_TRAIN_FRACTION:
+        rng = np.random.default_rng([seed, stream, local, 1])
+        if rng.random() >= VOC_TRAIN_FRACTION:
             list_split = "val" if local % IMAGENET_VAL_EVERY == IMAGENET_VAL_EVERY - 1 else "train"
-            jobs.append(Job(index, "train", category, "imagenet", f"{SYNSETS[category]}_{index}", list_split))
+            jobs.append(Job(local, "train", stream, category, "imagenet", f"{SYNSETS[category]}_{local}",
+                            list_split, cfg.train_look))
         else:
-            image_id = f"{2008 + index % 5}_{index:06d}"
-            jobs.append(Job(index, "train" if train else "test", category, "pascal", image_id,
-                            "train" if train else "val"))
-    return jobs
+            jobs.append(Job(local, "train", stream, category, "pascal", _voc_id(local, 0), "train",
+                            cfg.train_look))
+    return jobs + _test_jobs(cfg.test_images, categories, "test", "default")
+
+
+def plan_shifted_jobs(cfg: SynthConfig, categories: list[str]) -> list[Job]:
+    """The image list of the appearance-shifted root: VOC val images only, the ``shifted`` look."""
+    return _test_jobs(cfg.shifted_images, categories, "shifted", "shifted")
+
+
+def _test_jobs(count: int, categories: list[str], stream_name: str, look_name: str) -> list[Job]:
+    return [Job(local, "test", STREAMS[stream_name], categories[local % len(categories)], "pascal",
+                _voc_id(local, TEST_ID_BASE), "val", look_name) for local in range(count)]
 
 
 _WORKER: dict[tuple, tuple[dict[str, list[CadModel]], render.Renderer]] = {}
@@ -103,7 +127,7 @@ def synthesize_image(job: Job, settings: Settings, timings: dict[str, float] | N
     ``timings`` (optional) accumulates seconds per step (``STEPS``) for the benchmark.
     """
     database, renderer = _worker_state(settings)
-    rng = np.random.default_rng([settings.seed, job.index])
+    rng = np.random.default_rng([settings.seed, job.stream, job.index])
     clock = time.perf_counter()
 
     def lap(step: str) -> None:
@@ -114,7 +138,7 @@ def synthesize_image(job: Job, settings: Settings, timings: dict[str, float] | N
         clock = now
 
     plan = plan_scene(rng, database, job.category, settings.width, settings.height, settings.max_objects,
-                      mixed=job.source == "pascal")
+                      mixed=job.source == "pascal", look=look(job.look))
     lap("build")
     rendered = render_scene(renderer, plan)
     lap("render")
@@ -147,6 +171,13 @@ def _run(args: tuple[Job, Settings]) -> dict:
     return synthesize_image(*args)
 
 
+def _one_thread_per_worker() -> None:
+    """Pool initializer: each worker process uses one core (OpenCV and Mesa's llvmpipe would
+    otherwise each start a thread per core in every worker)."""
+    cv2.setNumThreads(1)
+    os.environ["LP_NUM_THREADS"] = "1"
+
+
 def _results(jobs: list[Job], settings: Settings, workers: int) -> Iterator[dict]:
     tasks = [(job, settings) for job in jobs]
     if workers <= 1 or len(jobs) < 2 * workers:
@@ -154,13 +185,14 @@ def _results(jobs: list[Job], settings: Settings, workers: int) -> Iterator[dict
         return
     # A forked child must not inherit a live GL context; spawn when this process already has one.
     method = "spawn" if render.has_context() else "fork"
-    with multiprocessing.get_context(method).Pool(workers) as pool:
+    with multiprocessing.get_context(method).Pool(workers, initializer=_one_thread_per_worker) as pool:
         yield from pool.imap(_run, tasks, chunksize=max(1, min(16, len(jobs) // (8 * workers))))
 
 
 def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir: Path,
-                     workers: int) -> dict:
-    """Write SynthPascal into ``out_dir`` (PASCAL3D+ layout); returns per-image summaries and counts."""
+                     workers: int, shifted: bool = False) -> dict:
+    """Write SynthPascal into ``out_dir`` (PASCAL3D+ layout): the main root (train and test splits),
+    or with ``shifted`` the appearance-shifted root; returns per-image summaries and counts."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     categories = list(categories)
@@ -168,7 +200,7 @@ def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir
         write_cad(out_dir, category, models)
     settings = Settings(tuple(categories), int(seed), cfg.width, cfg.height, cfg.max_objects, cfg.cad_scale,
                         str(out_dir))
-    jobs = plan_jobs(cfg, categories, seed)
+    jobs = plan_shifted_jobs(cfg, categories) if shifted else plan_jobs(cfg, categories, seed)
     start = time.perf_counter()
     images = list(tqdm(_results(jobs, settings, workers), total=len(jobs), desc="synthesize",
                        unit="img", disable=None))
@@ -186,88 +218,130 @@ def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir
     write_image_sets(out_dir, categories, imagenet, voc)
     n_objects = sum(len(img["objects"]) for img in images)
     return {"images": images, "categories": categories, "seconds": seconds, "n_images": len(images),
-            "n_objects": n_objects, "width": cfg.width, "height": cfg.height}
+            "n_objects": n_objects, "width": cfg.width, "height": cfg.height, "train_look": cfg.train_look}
 
 
 # ---------------------------------------------------------------- summary
 
 
-def _clean(obj: dict) -> bool:
+def _in_default(obj: dict) -> bool:
+    """In the protocol's default subset: not truncated, occluded or difficult."""
     return not (obj["truncated"] or obj["occluded"] or obj["difficult"])
 
 
 def _histogram_table(title: str, rows: dict[str, np.ndarray], edges: np.ndarray, unit: str) -> list[str]:
     labels = [f"{edges[i]:g}-{edges[i + 1]:g}" for i in range(len(edges) - 1)]
-    lines = [f"### {title}", "", f"| category | " + " | ".join(f"{lab} {unit}" for lab in labels) + " |",
+    lines = [f"### {title}", "", "| | " + " | ".join(f"{lab} {unit}" for lab in labels) + " |",
              "|---|" + "---:|" * len(labels)]
     for name, values in rows.items():
         counts, _ = np.histogram(values, bins=edges)
-        lines.append(f"| {name} | " + " | ".join(str(int(c)) for c in counts) + " |")
+        share = counts / max(int(counts.sum()), 1)
+        lines.append(f"| {name} | " + " | ".join(f"{c} ({f:.2f})" for c, f in zip(counts, share)) + " |")
     return lines + [""]
 
 
-def stats_markdown(stats: dict) -> str:
-    """``reports/synth_stats.md``: objects per category and split, flag fractions, box-size and
-    viewpoint histograms."""
+def _posed(stats: dict, split: str) -> list[dict]:
+    return [o for img in stats["images"] if img["split"] == split for o in img["objects"]
+            if o["azimuth"] is not None]
+
+
+def _box_side(obj: dict) -> int:
+    x1, y1, x2, y2 = obj["bbox"]
+    return max(x2 - x1, y2 - y1)
+
+
+def stats_markdown(stats: dict, shifted: dict | None = None) -> str:
+    """``reports/synth_stats.md``: objects per category and split, the difficulty of each split
+    (flags, box sizes, clutter) and per-split box-size and viewpoint histograms, so that a change
+    of the training split can be seen to leave the test split's distributions alone."""
     cats = stats["categories"]
-    objs = [(img["split"], o) for img in stats["images"] for o in img["objects"]]
-    posed = [(s, o) for s, o in objs if o["azimuth"] is not None]
+    splits = {"train": (stats, "train"), "test": (stats, "test")}
+    if shifted is not None and shifted["images"]:
+        splits["shifted"] = (shifted, "test")
+    posed = {name: _posed(src, split) for name, (src, split) in splits.items()}
+    images = {name: [img for img in src["images"] if img["split"] == split]
+              for name, (src, split) in splits.items()}
+    n_other = stats["n_objects"] + (shifted["n_objects"] if shifted else 0) - sum(map(len, posed.values()))
     lines = ["# SynthPascal statistics", "",
-             f"{stats['n_images']} images of {stats['width']}x{stats['height']} px, {stats['n_objects']} objects "
-             f"({sum(1 for _, o in objs if o['category'] == 'person')} of other VOC classes: person)."
-             " (No timings here: the same seed must give the same file.)", "",
+             f"{sum(map(len, images.values()))} images of {stats['width']}x{stats['height']} px, "
+             f"{sum(map(len, posed.values()))} posed objects and {n_other} objects of other VOC classes "
+             "(person). Splits: `train` (look `" + str(stats.get("train_look", "?")) + "`), `test` (look "
+             "`default`) and `shifted` (the appearance-shifted test root, look `shifted`). "
+             "No timings here: the same seed must give the same file.", "",
              "## Objects per category and split", "",
-             "| category | train | test | test clean | occluded | truncated | difficult |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "| category | " + " | ".join(f"{n} | {n} default" if n != "train" else n for n in splits) + " |",
+             "|---|" + "---:|" * (2 * len(splits) - 1)]
     for cat in cats + ["all"]:
-        sel = [(s, o) for s, o in posed if cat == "all" or o["category"] == cat]
-        test = [o for s, o in sel if s == "test"]
-        n = max(len(sel), 1)
-        lines.append(f"| {cat} | {sum(1 for s, _ in sel if s == 'train')} | {len(test)} | "
-                     f"{sum(1 for o in test if _clean(o))} | "
-                     f"{sum(o['occluded'] for _, o in sel) / n:.2f} | {sum(o['truncated'] for _, o in sel) / n:.2f} | "
-                     f"{sum(o['difficult'] for _, o in sel) / n:.2f} |")
-    lines += ["", "Occluded / truncated / difficult: fractions of all posed objects of the category.", "",
-              "## Histograms (all splits)", ""]
-    size = {c: np.array([max(o["bbox"][2] - o["bbox"][0], o["bbox"][3] - o["bbox"][1])
-                         for _, o in posed if o["category"] == c]) for c in cats}
-    az = {c: np.array([o["azimuth"] for _, o in posed if o["category"] == c]) for c in cats}
-    el = {c: np.array([o["elevation"] for _, o in posed if o["category"] == c]) for c in cats}
+        cells = []
+        for name in splits:
+            sel = [o for o in posed[name] if cat == "all" or o["category"] == cat]
+            cells.append(str(len(sel)))
+            if name != "train":
+                cells.append(str(sum(_in_default(o) for o in sel)))
+        lines.append(f"| {cat} | " + " | ".join(cells) + " |")
+    lines += ["", "## Difficulty of each split", "",
+              "Fractions of the split's posed objects; box side = longer side of the visible box.", "",
+              "| split | images | posed objects | per image | other-class per image | occluded | truncated "
+              "| difficult | default | box side median (px) | box side < 50 px |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name in splits:
+        objs, imgs = posed[name], images[name]
+        n = max(len(objs), 1)
+        others = sum(1 for img in imgs for o in img["objects"] if o["azimuth"] is None)
+        sides = np.array([_box_side(o) for o in objs]) if objs else np.zeros(1)
+        lines.append(f"| {name} | {len(imgs)} | {len(objs)} | {len(objs) / max(len(imgs), 1):.2f} | "
+                     f"{others / max(len(imgs), 1):.2f} | {sum(o['occluded'] for o in objs) / n:.3f} | "
+                     f"{sum(o['truncated'] for o in objs) / n:.3f} | {sum(o['difficult'] for o in objs) / n:.3f} | "
+                     f"{sum(_in_default(o) for o in objs) / n:.3f} | {np.median(sides):.0f} | "
+                     f"{np.mean(sides < 50):.3f} |")
+    lines += ["", "## Histograms per split (all categories)", ""]
     top = max(stats["width"], stats["height"])
-    lines += _histogram_table("Box size (longer side of the visible box)", size,
+    lines += _histogram_table("Box side (longer side of the visible box)",
+                              {n: np.array([_box_side(o) for o in posed[n]]) for n in splits},
                               np.array([0, 25, 50, 100, 200, max(top, 201)]), "px")
-    lines += _histogram_table("Azimuth", az, np.arange(0, 361, 45), "deg")
-    lines += _histogram_table("Elevation", el, np.array([-90, -10, 0, 10, 20, 30, 45, 90]), "deg")
+    lines += _histogram_table("Azimuth", {n: np.array([o["azimuth"] for o in posed[n]]) for n in splits},
+                              np.arange(0, 361, 45), "deg")
+    lines += _histogram_table("Elevation", {n: np.array([o["elevation"] for o in posed[n]]) for n in splits},
+                              np.array([-90, -10, 0, 10, 20, 30, 45, 90]), "deg")
     return "\n".join(lines)
 
 
-def contact_sheet(stats: dict, root: Path, per_category: int = 4, tile: int = 160) -> np.ndarray:
-    """A grid (RGB uint8): per category a few test images with their objects' boxes (green clean,
-    orange truncated/occluded/difficult, grey other classes)."""
+def contact_sheet(stats: dict, root: Path, split: str = "test", title: str | None = None,
+                  per_category: int = 2, tile: int = 160, label: bool = True) -> np.ndarray:
+    """A grid (RGB uint8): per category a few images of ``split`` with their objects' boxes (green
+    in the default subset, orange truncated/occluded/difficult, grey other classes), under a header
+    ``title`` (default: the split's name); with ``label`` a first column names the categories."""
     root = Path(root)
+    height = int(tile * 0.75)
     rows = []
     for cat in stats["categories"]:
-        picks = [img for img in stats["images"] if img["category"] == cat and cat in img["present"]]
-        picks = sorted(picks, key=lambda img: (img["split"] != "test", img["index"]))[:per_category]
+        picks = [img for img in stats["images"]
+                 if img["split"] == split and img["category"] == cat and cat in img["present"]][:per_category]
         tiles = []
         for img in picks:
             path = root / "Images" / f"{cat}_{img['source']}" / f"{img['image_id']}.{img['ext']}"
             pic = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
             for o in img["objects"]:
-                colour = (160, 160, 160) if o["azimuth"] is None else ((0, 220, 0) if _clean(o) else (255, 140, 0))
+                colour = (160, 160, 160) if o["azimuth"] is None else ((0, 220, 0) if _in_default(o) else (255, 140, 0))
                 x1, y1, x2, y2 = o["bbox"]
                 cv2.rectangle(pic, (x1, y1), (x2 - 1, y2 - 1), colour, 2)
             scale = tile / max(pic.shape[:2])
             pic = cv2.resize(pic, (int(pic.shape[1] * scale), int(pic.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-            canvas = np.full((int(tile * 0.75), tile, 3), 255, np.uint8)
-            canvas[:min(pic.shape[0], canvas.shape[0]), :pic.shape[1]] = pic[:canvas.shape[0]]
+            canvas = np.full((height, tile, 3), 255, np.uint8)
+            canvas[:min(pic.shape[0], height), :pic.shape[1]] = pic[:height]
             tiles.append(canvas)
         while len(tiles) < per_category:
-            tiles.append(np.full((int(tile * 0.75), tile, 3), 255, np.uint8))
-        label = np.full((int(tile * 0.75), 110, 3), 255, np.uint8)
-        cv2.putText(label, cat, (4, label.shape[0] // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-        rows.append(np.concatenate([label] + tiles, axis=1))
-    return np.concatenate(rows, axis=0)
+            tiles.append(np.full((height, tile, 3), 255, np.uint8))
+        if label:
+            name = np.full((height, 110, 3), 255, np.uint8)
+            cv2.putText(name, cat, (4, height // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+            tiles.insert(0, name)
+        rows.append(np.concatenate(tiles, axis=1))
+    body = np.concatenate(rows, axis=0)
+    header = np.full((24, body.shape[1], 3), 255, np.uint8)
+    cv2.putText(header, title or f"{split} split", (120 if label else 4, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([header, body], axis=0)
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -287,7 +361,7 @@ def flag_counts(stats: dict) -> Counter:
                 counts["other_class"] += 1
                 continue
             counts["posed"] += 1
-            counts["clean"] += _clean(o)
+            counts["default"] += _in_default(o)
             for flag in ("truncated", "occluded", "difficult"):
                 counts[flag] += bool(o[flag])
     return counts

@@ -3,8 +3,10 @@
 Every item is drawn with its own intrinsics K = [[M f, 0, px], [0, M f, py], [0, 0, 1]] and
 extrinsics R_cv = diag(1, -1, -1) R, t = (0, 0, d), into one shared depth buffer. Pixel coordinates
 are 0-based with the centre of pixel (u, v) at (u, v): in GL window coordinates that is
-(u + 0.5, H - v - 0.5). Shading is flat (one normal per face, two-sided), Lambert plus ambient, done
-per face on the CPU so the shaders stay trivial and the output identical on any GL driver.
+(u + 0.5, H - v - 0.5). Shading is Lambert plus ambient, two-sided, done on the CPU so the shaders
+stay trivial and the output identical on any GL driver: flat (one normal per face) by default, or
+smooth (one normal per face corner, averaged over the faces around the vertex that meet it at less
+than ``CREASE_DEG``, colours interpolated across the face).
 
 One GL context is created per process and reused by every :class:`Renderer`.
 """
@@ -54,6 +56,7 @@ void main() {
 
 DEFAULT_LIGHT = np.array([-0.4, 0.6, 0.7])   # camera frame (x right, y up, z towards the viewer)
 GREY = np.array([0.7, 0.7, 0.7])
+CREASE_DEG = 40.0
 
 _CONTEXT: tuple[int, moderngl.Context] | None = None
 
@@ -84,6 +87,7 @@ class RenderItem:
     focal: float = 1.0
     viewport: float = 3000.0
     colors: np.ndarray | None = None   # (3,) or (F,3) or (V,3) floats in [0,1]; None = grey
+    smooth: bool = False               # per-corner normals (crease-aware) instead of per-face
 
 
 @dataclass
@@ -127,25 +131,56 @@ def face_colors(item: RenderItem) -> np.ndarray:
     raise ValueError(f"RenderItem.colors: expected (3,), (F,3) or (V,3), got {colors.shape}")
 
 
+def corner_normals(vertices: np.ndarray, faces: np.ndarray, face_normals: np.ndarray,
+                   crease_deg: float = CREASE_DEG) -> np.ndarray:
+    """Smooth-shading normals ``(F,3,3)``: for each face corner, the area-weighted mean normal of
+    the faces sharing its vertex whose normal is within ``crease_deg`` of the face's own (sharp
+    edges stay sharp). ``face_normals`` ``(F,3)`` unnormalised (length = twice the area)."""
+    n_faces = len(faces)
+    corner_vertex = faces.reshape(-1)
+    corner_face = np.repeat(np.arange(n_faces), 3)
+    order = np.argsort(corner_vertex, kind="stable")
+    sorted_vertex = corner_vertex[order]
+    starts = np.flatnonzero(np.r_[True, sorted_vertex[1:] != sorted_vertex[:-1]])
+    sizes = np.diff(np.r_[starts, len(order)])
+    group = np.repeat(np.arange(len(starts)), sizes)                 # group of each sorted corner
+    reps = sizes[group]                                              # pairs per sorted corner
+    first = np.repeat(np.arange(len(order)), reps)                   # sorted corner i of each pair
+    offset = np.arange(len(first)) - np.repeat(np.cumsum(reps) - reps, reps)
+    second = starts[group[first]] + offset                           # sorted corner j in i's group
+    fi, fj = corner_face[order[first]], corner_face[order[second]]
+    unit = face_normals / np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-12)
+    keep = np.einsum("ij,ij->i", unit[fi], unit[fj]) > np.cos(np.deg2rad(crease_deg))
+    out = np.zeros((3 * n_faces, 3))
+    np.add.at(out, order[first[keep]], face_normals[fj[keep]])
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+    return out.reshape(n_faces, 3, 3)
+
+
 def shaded_triangles(item: RenderItem, light_dir: np.ndarray, ambient: float) -> np.ndarray:
-    """Interleaved (position, colour) per face corner, ``(F*3, 6)`` float32, flat two-sided shading."""
+    """Interleaved (position, colour) per face corner, ``(F*3, 6)`` float32, two-sided shading
+    (flat, or smooth when ``item.smooth``)."""
     verts = np.asarray(item.vertices, np.float64)
     faces = np.asarray(item.faces, np.int64)
     tri = verts[faces]                                           # (F,3,3) CAD
     rot = np.asarray(item.rotation, np.float64)
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) @ rot.T
+    raw = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = raw @ rot.T
     lengths = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = normals / np.maximum(lengths, 1e-12)
     # Camera frame of PASCAL3D+: the viewer looks down -z; the camera sits at (0, 0, d) from the
     # origin, so the face centre relative to the camera is R c - (0, 0, d).
     centres = tri.mean(axis=1) @ rot.T - np.array([0.0, 0.0, item.distance])
-    facing = np.einsum("ij,ij->i", normals, -centres) < 0
-    normals[facing] *= -1.0
+    sign = np.where(np.einsum("ij,ij->i", normals, -centres) < 0, -1.0, 1.0)
     light = np.asarray(light_dir, np.float64)
     light = light / np.linalg.norm(light)
-    lambert = np.clip(normals @ light, 0.0, 1.0)
+    if item.smooth:
+        corners = corner_normals(verts, faces, raw) @ rot.T
+        lambert = np.clip((corners * sign[:, None, None]) @ light, 0.0, 1.0)[..., None]
+    else:
+        lambert = np.clip((normals * sign[:, None]) @ light, 0.0, 1.0)[:, None, None]
     shade = ambient + (1.0 - ambient) * lambert
-    colors = face_colors(item) * shade[:, None, None]
+    colors = face_colors(item) * shade
     out = np.concatenate([tri, colors], axis=2).reshape(-1, 6)
     return out.astype(np.float32)
 

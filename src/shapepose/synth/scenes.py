@@ -9,28 +9,23 @@ photo degradations, annotations), then the caller encodes and writes.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-import skimage.data
 
 from shapepose.geometry.camera import project_cv
 from shapepose.geometry.rotations import euler_to_matrix
+from shapepose.synth.backgrounds import Surfaces, background, fill_mask, mask_box
 from shapepose.synth.cad import CadModel
+from shapepose.synth.looks import Look, paint, paint_scheme, sample_light
 from shapepose.synth.render import Renderer, RenderItem, RenderResult
 from shapepose.synth.writer import ObjectAnnotation, Viewpoint
 
-PHOTOS = ("astronaut", "coffee", "chelsea", "rocket", "hubble_deep_field", "immunohistochemistry",
-          "camera", "brick", "grass", "gravel", "coins", "moon", "clock", "cell")
-STEREO = "stereo_motorcycle"
 OCCLUDED_BELOW = 0.85      # visible fraction under which an object is flagged occluded
 DIFFICULT_BELOW = 0.25     # visible fraction under which it is flagged difficult
 CO_OCCURRING = (("car", "bus", "motorbike", "bicycle"),
                 ("chair", "diningtable", "sofa", "tvmonitor", "bottle"))
-FIXED_COLOURS = {"tyre": (0.08, 0.08, 0.08), "window": (0.12, 0.16, 0.24), "screen": (0.05, 0.06, 0.08),
-                 "light": (0.95, 0.93, 0.8), "taillight": (0.8, 0.1, 0.08), "dark": (0.12, 0.12, 0.12)}
 
 
 @dataclass
@@ -53,6 +48,7 @@ class ScenePlan:
     objects: list[PlacedObject]
     light_dir: np.ndarray
     ambient: float
+    surfaces: Surfaces
 
 
 @dataclass
@@ -84,8 +80,10 @@ def _peaked_azimuth(rng: np.random.Generator, peaks: tuple[float, ...], weights:
     return _von_mises_deg(rng, peaks[k], kappa) % 360.0
 
 
-def sample_viewpoint(category: str, rng: np.random.Generator) -> tuple[float, float, float]:
-    """(azimuth, elevation, theta) in degrees from the category's photo-like prior."""
+def sample_viewpoint(category: str, rng: np.random.Generator,
+                     uniform_azimuth: bool = False) -> tuple[float, float, float]:
+    """(azimuth, elevation, theta) in degrees from the category's photo-like prior; with
+    ``uniform_azimuth`` the azimuth is uniform on [0, 360) instead (elevation and theta keep it)."""
     if category in ("car", "bus", "train", "motorbike", "bicycle"):
         peaks, weights = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0), (3, 2, 3, 1, 2, 1, 3, 2)
         if category == "train":
@@ -105,6 +103,8 @@ def sample_viewpoint(category: str, rng: np.random.Generator) -> tuple[float, fl
         az = _peaked_azimuth(rng, (0.0, 40.0, 320.0, 90.0, 270.0), (3, 2, 2, 1, 1), 6.0, 0.25)
         el = float(np.clip(rng.normal(18.0, 9.0), -5.0, 60.0))
     theta = float(np.clip(rng.normal(0.0, 4.0), -15.0, 15.0))
+    if uniform_azimuth:
+        az = float(rng.uniform(0.0, 360.0))
     return az, el, theta
 
 
@@ -124,138 +124,6 @@ def jitter_instance(model: CadModel, rng: np.random.Generator) -> tuple[np.ndarr
     overall = np.clip(1.0 + rng.normal(0.0, 0.04, 3), 0.9, 1.1)
     vertices = np.concatenate(verts) * overall
     return vertices, model.faces, model.face_parts
-
-
-def _random_colour(rng: np.random.Generator) -> np.ndarray:
-    hsv = np.array([[[rng.uniform(0, 180), rng.uniform(0, 255) ** 0.9 * 1.3, rng.uniform(60, 250)]]])
-    hsv = np.clip(hsv, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0] / 255.0
-
-
-def paint(model: CadModel, vertices: np.ndarray, face_parts: np.ndarray,
-          rng: np.random.Generator) -> np.ndarray:
-    """Per-face colours: one colour per material role (fixed-ish ones for tyres, glass, lights),
-    with a procedural pattern (stripes, checks or mottling) on some parts and per-face grain."""
-    roles = sorted({p.name for p in model.parts})
-    palette = {}
-    for role in roles:
-        base = np.asarray(FIXED_COLOURS[role]) * rng.uniform(0.8, 1.2) if role in FIXED_COLOURS else _random_colour(rng)
-        palette[role] = np.clip(base, 0, 1)
-    faces = model.faces
-    centroids = vertices[faces].mean(axis=1)
-    colours = np.empty((len(faces), 3))
-    for i, part in enumerate(model.parts):
-        sel = face_parts == i
-        colour = np.broadcast_to(palette[part.name], (int(sel.sum()), 3)).copy()
-        if part.name not in FIXED_COLOURS and rng.random() < 0.35:
-            second = _random_colour(rng)
-            freq = rng.uniform(15, 60)
-            axis = rng.normal(size=3)
-            phase = centroids[sel] @ (axis / np.linalg.norm(axis)) * freq
-            kind = rng.integers(3)
-            if kind == 0:
-                mask = np.sin(phase) > 0
-            elif kind == 1:
-                mask = (np.floor(centroids[sel] * freq / 2).sum(axis=1) % 2) == 0
-            else:
-                mask = rng.random(int(sel.sum())) < 0.3
-            colour[mask] = second
-        colours[sel] = colour
-    grain = rng.uniform(0.0, 0.1)
-    colours *= 1.0 + rng.uniform(-grain, grain, (len(faces), 1))
-    return np.clip(colours, 0.0, 1.0)
-
-
-# ---------------------------------------------------------------- backgrounds and textures
-
-
-@functools.lru_cache(maxsize=1)
-def photos() -> tuple[np.ndarray, ...]:
-    """The natural photographs shipped with scikit-image (read offline), as RGB uint8."""
-    images = []
-    for name in PHOTOS:
-        img = getattr(skimage.data, name)()
-        if img.ndim == 2:
-            img = np.stack([img] * 3, axis=-1)
-        images.append(np.ascontiguousarray(img[..., :3]))
-    left, right, _ = getattr(skimage.data, STEREO)()
-    return tuple(images) + (left, right)
-
-
-def photo_crop(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A random crop of a random photo, rescaled, maybe flipped, colour-cast, ``(H,W,3)`` uint8."""
-    img = photos()[rng.integers(len(photos()))]
-    h, w = img.shape[:2]
-    scale = rng.uniform(0.35, 1.0)
-    ch, cw = max(8, int(h * scale)), max(8, int(min(w, h * scale * width / height)))
-    y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
-    crop = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (width, height), interpolation=cv2.INTER_AREA)
-    if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    cast = rng.uniform(0.7, 1.25, 3) * rng.uniform(0.7, 1.15)
-    return np.clip(crop * cast, 0, 255).astype(np.uint8)
-
-
-def procedural_texture(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """Stripes, checks, smooth noise or a gradient in random colours, ``(H,W,3)`` uint8."""
-    c1, c2 = (_random_colour(rng) * 255 for _ in range(2))
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
-    kind = rng.integers(4)
-    if kind == 0:
-        angle, period = rng.uniform(0, np.pi), rng.uniform(4, 30)
-        t = (np.sin((xx * np.cos(angle) + yy * np.sin(angle)) * 2 * np.pi / period) > 0).astype(np.float32)
-    elif kind == 1:
-        cell = rng.uniform(4, 25)
-        t = ((np.floor(xx / cell) + np.floor(yy / cell)) % 2).astype(np.float32)
-    elif kind == 2:
-        small = rng.random((max(2, height // 12), max(2, width // 12))).astype(np.float32)
-        t = cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
-    else:
-        angle = rng.uniform(0, 2 * np.pi)
-        t = xx * np.cos(angle) + yy * np.sin(angle)
-        t = (t - t.min()) / max(float(np.ptp(t)), 1e-6)
-    t = np.clip(t, 0, 1)[..., None]
-    return np.clip(c1 * (1 - t) + c2 * t, 0, 255).astype(np.uint8)
-
-
-def texture(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A photo crop or a procedural texture."""
-    if rng.random() < 0.5:
-        return photo_crop(rng, width, height)
-    return procedural_texture(rng, width, height)
-
-
-def fill_mask(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, alpha: float = 1.0,
-              photo: bool = True) -> None:
-    """Paint a texture (photo crop or procedural; only procedural when ``photo`` is False) into
-    ``image`` where ``mask`` is set, blended with weight ``alpha``; the texture is made only over the
-    mask's bounding box."""
-    box = _visible_box(mask)
-    if box is None:
-        return
-    x0, y0, x1, y1 = box
-    patch = texture(rng, x1 - x0, y1 - y0) if photo else procedural_texture(rng, x1 - x0, y1 - y0)
-    sel = mask[y0:y1, x0:x1]
-    region = image[y0:y1, x0:x1]
-    region[sel] = (region[sel] * (1 - alpha) + patch[sel] * alpha).astype(np.uint8)
-
-
-def background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A photo crop with procedural clutter (textured rectangles, ellipses, lines); never flat."""
-    img = photo_crop(rng, width, height) if rng.random() < 0.8 else procedural_texture(rng, width, height)
-    for _ in range(rng.integers(0, 6)):
-        mask = np.zeros((height, width), np.uint8)
-        cx, cy = rng.integers(0, width), rng.integers(0, height)
-        sx, sy = rng.integers(width // 20 + 2, width // 3 + 3), rng.integers(height // 20 + 2, height // 3 + 3)
-        shape = rng.integers(3)
-        if shape == 0:
-            cv2.rectangle(mask, (int(cx - sx), int(cy - sy)), (int(cx + sx), int(cy + sy)), 1, -1)
-        elif shape == 1:
-            cv2.ellipse(mask, (int(cx), int(cy)), (int(sx), int(sy)), float(rng.uniform(0, 180)), 0, 360, 1, -1)
-        else:
-            cv2.line(mask, (int(cx - sx), int(cy - sy)), (int(cx + sx), int(cy + sy)), 1, int(rng.integers(1, 6)))
-        fill_mask(rng, img, mask.astype(bool), float(rng.uniform(0.4, 1.0)), photo=False)
-    return img
 
 
 # ---------------------------------------------------------------- planning
@@ -280,11 +148,12 @@ def _companions(category: str, categories: list[str], rng: np.random.Generator, 
 
 
 def plan_scene(rng: np.random.Generator, database: dict[str, list[CadModel]], category: str,
-               width: int, height: int, max_objects: int, mixed: bool) -> ScenePlan:
+               width: int, height: int, max_objects: int, mixed: bool, look: Look) -> ScenePlan:
     """Choose, jitter, paint and pose the objects of one image whose main category is ``category``.
 
     ``mixed`` lets other (co-occurring) categories join, as in VOC photos; otherwise all objects
-    share the category, as in the ImageNet part of PASCAL3D+.
+    share the category, as in the ImageNet part of PASCAL3D+. ``look`` decides paint, light,
+    shading, surfaces and the azimuth prior; sizes and placement do not depend on it.
     """
     n = 1 + int(rng.choice(3, p=(0.55, 0.3, 0.15)))
     n = min(n, max_objects)
@@ -298,10 +167,11 @@ def plan_scene(rng: np.random.Generator, database: dict[str, list[CadModel]], ca
         cad_index = int(rng.integers(len(models)))
         model = models[cad_index]
         vertices, faces, face_parts = jitter_instance(model, rng)
-        colours = paint(model, vertices, face_parts, rng)
-        az, el, theta = sample_viewpoint(cat, rng)
+        colours = paint(model, vertices, face_parts, rng, paint_scheme(rng, look))
+        smooth = bool(rng.random() < look.smooth_p)
+        az, el, theta = sample_viewpoint(cat, rng, look.uniform_azimuth)
         rotation = euler_to_matrix(az, el, theta)
-        item = RenderItem(vertices, faces, rotation, 1.0, 0.0, 0.0, colors=colours)
+        item = RenderItem(vertices, faces, rotation, 1.0, 0.0, 0.0, colors=colours, smooth=smooth)
         u = rng.random() ** (0.6 if k == 0 else 1.3)
         size = s_min * (s_max / s_min) ** u
         ref = 20.0
@@ -320,21 +190,30 @@ def plan_scene(rng: np.random.Generator, database: dict[str, list[CadModel]], ca
         item.distance, item.px, item.py = distance, px, py
         vp = Viewpoint(az, el, theta, distance, px, py)
         objects.append(PlacedObject(cat, cad_index, vp, item, model.keypoints))
-    light = np.array([rng.uniform(-1, 1), rng.uniform(-0.2, 1.0), rng.uniform(0.3, 1.0)])
-    return ScenePlan(width, height, objects, light, float(rng.uniform(0.25, 0.55)))
+    light = sample_light(rng, look.light)
+    return ScenePlan(width, height, objects, light.direction, light.ambient, look.surfaces)
 
 
 # ---------------------------------------------------------------- rendering and compositing
 
 
+def _overlaps(box: np.ndarray, others: list[np.ndarray]) -> bool:
+    return any(box[0] < o[2] and o[0] < box[2] and box[1] < o[3] and o[1] < box[3] for o in others)
+
+
 def render_scene(renderer: Renderer, plan: ScenePlan) -> RenderedScene:
-    """The scene in one depth buffer, plus each object's own pixel count when rendered alone."""
+    """The scene in one depth buffer, plus each object's own pixel count when rendered alone
+    (rendered again alone only when its projected box meets another object's)."""
     items = [o.item for o in plan.objects]
     result = renderer.render(items, light_dir=plan.light_dir, ambient=plan.ambient)
-    if len(items) == 1:
-        return RenderedScene(plan, result, [int((result.instance == 1).sum())])
-    alone = [int((renderer.render([it], light_dir=plan.light_dir, ambient=plan.ambient).instance == 1).sum())
-             for it in items]
+    boxes = [_box_at(it, it.distance) + np.array([it.px, it.py, it.px, it.py]) for it in items]
+    alone = []
+    for i, it in enumerate(items):
+        if _overlaps(boxes[i], boxes[:i] + boxes[i + 1:]):
+            alone.append(int((renderer.render([it], light_dir=plan.light_dir,
+                                              ambient=plan.ambient).instance == 1).sum()))
+        else:
+            alone.append(int((result.instance == i + 1).sum()))
     return RenderedScene(plan, result, alone)
 
 
@@ -373,13 +252,6 @@ def _occluder_box(rng: np.random.Generator, target: tuple[int, int, int, int], w
     return cx - w // 2, cy - h // 2, cx + w // 2, cy + h // 2
 
 
-def _visible_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return None
-    return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
-
-
 def _keypoints(obj: PlacedObject, index: int, result: RenderResult, occluder: np.ndarray,
                width: int, height: int) -> dict[str, tuple[float, float, int]]:
     """Projected keypoints with a status: 1 visible, 2 self-occluded, 3 occluded, 4 outside."""
@@ -409,7 +281,7 @@ def _degrade(rng: np.random.Generator, image: np.ndarray) -> np.ndarray:
     """Photo-like degradations: defocus/motion blur, sensor noise, exposure."""
     img = image.astype(np.float32)
     if rng.random() < 0.5:
-        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.4, 1.4))
+        img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(0.4, 1.4)))
     elif rng.random() < 0.2:
         k = int(rng.integers(3, 7))
         kernel = np.zeros((k, k), np.float32)
@@ -417,9 +289,10 @@ def _degrade(rng: np.random.Generator, image: np.ndarray) -> np.ndarray:
         rot = cv2.getRotationMatrix2D((k / 2 - 0.5, k / 2 - 0.5), float(rng.uniform(0, 180)), 1.0)
         kernel = cv2.warpAffine(kernel, rot, (k, k))
         img = cv2.filter2D(img, -1, kernel / max(float(kernel.sum()), 1e-6))
-    noise = rng.standard_normal(img.shape, dtype=np.float32) * np.float32(rng.uniform(0, 6))
-    img = img * np.float32(rng.uniform(0.8, 1.15)) + noise
-    return np.clip(img, 0, 255).astype(np.uint8)
+    noise = rng.standard_normal(img.shape, dtype=np.float32)
+    sigma = np.float32(rng.uniform(0, 6))
+    gain = float(rng.uniform(0.8, 1.15))
+    return cv2.addWeighted(img, gain, noise, float(sigma), 0.0, dtype=cv2.CV_8U)
 
 
 def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
@@ -427,7 +300,8 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
     (visible box, truncated/occluded/difficult from the measured visible fraction)."""
     plan, result = rendered.plan, rendered.result
     width, height = plan.width, plan.height
-    image = np.where(result.instance[..., None] > 0, result.color, background(rng, width, height))
+    image = np.where(result.instance[..., None] > 0, result.color,
+                     background(rng, width, height, plan.surfaces))
     occluder = np.zeros((height, width), bool)
     persons: list[np.ndarray] = []
     full_boxes = []
@@ -437,7 +311,7 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
         full_boxes.append((uv.min(axis=0), uv.max(axis=0)))
     for k in range(int(rng.choice(3, p=(0.8, 0.15, 0.05)))):
         target = int(rng.integers(len(plan.objects)))
-        own = _visible_box(result.instance == target + 1)
+        own = mask_box(result.instance == target + 1)
         if own is None:
             continue
         person = rng.random() < 0.4
@@ -445,7 +319,7 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
         mask &= ~occluder
         if not mask.any():
             continue
-        fill_mask(rng, image, mask)
+        fill_mask(rng, image, mask, plan.surfaces)
         occluder |= mask
         if person:
             persons.append(mask)
@@ -455,7 +329,7 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
         x0, y0 = int(rng.integers(0, max(width - w, 1))), int(rng.integers(0, max(height - h, 1)))
         mask = _blob_mask(rng, width, height, (x0, y0, x0 + w, y0 + h), True) & ~occluder
         if mask.any():
-            fill_mask(rng, image, mask)
+            fill_mask(rng, image, mask, plan.surfaces)
             occluder |= mask
             persons.append(mask)
     image = _degrade(rng, image)
@@ -464,7 +338,7 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
     annotations, fractions = [], []
     for i, obj in enumerate(plan.objects):
         visible = (result.instance == i + 1) & ~occluder
-        box = _visible_box(visible)
+        box = mask_box(visible)
         if box is None:
             continue
         fraction = float(visible.sum()) / max(rendered.alone_pixels[i], 1)
@@ -477,7 +351,7 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
             keypoints=_keypoints(obj, i, result, occluder, width, height)))
         fractions.append(fraction)
     for mask in persons:
-        box = _visible_box(mask)
+        box = mask_box(mask)
         if box is not None:
             annotations.append(ObjectAnnotation(category="person", bbox=box))
             fractions.append(1.0)

@@ -17,7 +17,9 @@ import numpy as np
 
 from shapepose.categories import CATEGORIES
 from shapepose.config import SynthConfig
-from shapepose.synth.generate import STEPS, Settings, _worker_state, generate_dataset, plan_jobs, synthesize_image
+from shapepose.synth.generate import (STEPS, Settings, _worker_state, generate_dataset, plan_jobs,
+                                      synthesize_image)
+from shapepose.synth.looks import look
 from shapepose.synth.scenes import plan_scene, render_scene
 
 
@@ -46,8 +48,8 @@ def main() -> None:
             synthesize_image(job, settings, timings)
         serial = time.perf_counter() - start
 
-        plans = [plan_scene(np.random.default_rng([0, j.index]), database, j.category, cfg.width, cfg.height,
-                            cfg.max_objects, j.source == "pascal") for j in jobs]
+        plans = [plan_scene(np.random.default_rng([0, j.stream, j.index]), database, j.category, cfg.width,
+                            cfg.height, cfg.max_objects, j.source == "pascal", look(j.look)) for j in jobs]
         start = time.perf_counter()
         for plan in plans:
             render_scene(renderer, plan)

@@ -187,9 +187,10 @@ def fill_mask(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, sur
     x0, y0, x1, y1 = box
     w, h = x1 - x0, y1 - y0
     patch = texture(rng, w, h, surfaces) if photo else procedural_texture(rng, w, h, surfaces.kinds)
-    sel = mask[y0:y1, x0:x1]
     region = image[y0:y1, x0:x1]
-    region[sel] = (region[sel] * (1 - alpha) + patch[sel] * alpha).astype(np.uint8)
+    if alpha < 1.0:
+        patch = cv2.addWeighted(region, 1.0 - alpha, patch, alpha, 0.0)
+    np.copyto(region, patch, where=mask[y0:y1, x0:x1, None])
 
 
 def background(rng: np.random.Generator, width: int, height: int, surfaces: Surfaces) -> np.ndarray:

@@ -9,6 +9,7 @@ photo degradations, annotations), then the caller encodes and writes.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -22,6 +23,8 @@ from shapepose.synth.looks import Look, paint, paint_scheme, sample_light
 from shapepose.synth.render import Renderer, RenderItem, RenderResult
 from shapepose.synth.writer import ObjectAnnotation, Viewpoint
 
+NOISE_BANK = 1 << 22        # values in the sensor-noise bank (more than any image's pixels x 3)
+NOISE_SEED = 20190527
 OCCLUDED_BELOW = 0.85      # visible fraction under which an object is flagged occluded
 DIFFICULT_BELOW = 0.25     # visible fraction under which it is flagged difficult
 CO_OCCURRING = (("car", "bus", "motorbike", "bicycle"),
@@ -277,6 +280,13 @@ def _keypoints(obj: PlacedObject, index: int, result: RenderResult, occluder: np
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def _noise_bank() -> np.ndarray:
+    """Unit Gaussian sensor noise, made once; an image takes a window at a random offset (drawing
+    a fresh normal per pixel cost more than the rest of the degradations together)."""
+    return np.random.default_rng(NOISE_SEED).standard_normal(NOISE_BANK, dtype=np.float32)
+
+
 def _degrade(rng: np.random.Generator, image: np.ndarray) -> np.ndarray:
     """Photo-like degradations: defocus/motion blur, sensor noise, exposure."""
     img = image.astype(np.float32)
@@ -289,7 +299,9 @@ def _degrade(rng: np.random.Generator, image: np.ndarray) -> np.ndarray:
         rot = cv2.getRotationMatrix2D((k / 2 - 0.5, k / 2 - 0.5), float(rng.uniform(0, 180)), 1.0)
         kernel = cv2.warpAffine(kernel, rot, (k, k))
         img = cv2.filter2D(img, -1, kernel / max(float(kernel.sum()), 1e-6))
-    noise = rng.standard_normal(img.shape, dtype=np.float32)
+    size = int(np.prod(img.shape))
+    start = int(rng.integers(0, len(_noise_bank()) - size + 1))
+    noise = _noise_bank()[start:start + size].reshape(img.shape)
     sigma = np.float32(rng.uniform(0, 6))
     gain = float(rng.uniform(0.8, 1.15))
     return cv2.addWeighted(img, gain, noise, float(sigma), 0.0, dtype=cv2.CV_8U)

@@ -5,13 +5,14 @@ stages:
     cmd: python stages/synthesize.py
     deps:
       - stages/synthesize.py
-      - src/shapepose/config.py
-      - src/shapepose/categories.py
       - src/shapepose/atomic.py
-      - src/shapepose/synth
+      - src/shapepose/categories.py
+      - src/shapepose/config.py
       - src/shapepose/data/instances.py
+      - src/shapepose/data/matfile.py
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/rotations.py
+      - src/shapepose/synth
     params:
       - seed
       - data.name
@@ -19,6 +20,7 @@ stages:
       - synth
     outs:
       - data/synth
+      - data/synth_shifted
       - reports/figures/synth_samples.png:
           cache: false
       - reports/synth_stats.md:
@@ -28,22 +30,28 @@ stages:
     cmd: python stages/prepare.py
     deps:
       - stages/prepare.py
-      - src/shapepose/config.py
-      - src/shapepose/categories.py
       - src/shapepose/atomic.py
-      - src/shapepose/data/pascal3d.py
+      - src/shapepose/categories.py
+      - src/shapepose/config.py
       - src/shapepose/data/crops.py
-      - src/shapepose/data/meshes.py
       - src/shapepose/data/instances.py
+      - src/shapepose/data/matfile.py
+      - src/shapepose/data/meshes.py
+      - src/shapepose/data/objectnet3d.py
+      - src/shapepose/data/pascal3d.py
+      - src/shapepose/data/prepared.py
       - src/shapepose/geometry/rotations.py
       - ${data.root}
+      - data/synth_shifted
     params:
       - data
       - prepare
+      - synth.shifted_images
     outs:
       - data/prepared/instances.parquet
       - data/prepared/crops.npy
       - data/prepared/cad
+      - data/prepared/shifted
     metrics:
       - metrics/prepare.json:
           cache: false
@@ -52,11 +60,12 @@ stages:
     cmd: python stages/voxelize.py
     deps:
       - stages/voxelize.py
-      - src/shapepose/config.py
-      - src/shapepose/categories.py
       - src/shapepose/atomic.py
-      - src/shapepose/data/voxels.py
+      - src/shapepose/categories.py
+      - src/shapepose/config.py
+      - src/shapepose/data/matfile.py
       - src/shapepose/data/meshes.py
+      - src/shapepose/data/voxels.py
       - src/shapepose/runtime.py
       - data/prepared/cad
     params:
@@ -73,11 +82,11 @@ stages:
       cmd: python stages/rotation_bins.py ${item}
       deps:
         - stages/rotation_bins.py
-        - src/shapepose/config.py
-        - src/shapepose/categories.py
         - src/shapepose/atomic.py
-        - src/shapepose/geometry/so3_grid.py
+        - src/shapepose/categories.py
+        - src/shapepose/config.py
         - src/shapepose/geometry/rotations.py
+        - src/shapepose/geometry/so3_grid.py
       params:
         - bins.method
         - seed
@@ -93,21 +102,21 @@ stages:
       cmd: python stages/train_embedding.py ${item}
       deps:
         - stages/train_embedding.py
-        - src/shapepose/config.py
-        - src/shapepose/categories.py
         - src/shapepose/atomic.py
-        - src/shapepose/models/embedding.py
-        - src/shapepose/train/embedding.py
-        - src/shapepose/train/epoch_log.py
-        - src/shapepose/train/schedule.py
+        - src/shapepose/categories.py
         - src/shapepose/checkpoint.py
-        - src/shapepose/runtime.py
-        - src/shapepose/losses.py
+        - src/shapepose/config.py
+        - src/shapepose/data/voxels.py
         - src/shapepose/geometry/bins.py
         - src/shapepose/geometry/pose_error.py
         - src/shapepose/geometry/rotations.py
         - src/shapepose/geometry/so3_grid.py
-        - src/shapepose/data/voxels.py
+        - src/shapepose/losses.py
+        - src/shapepose/models/embedding.py
+        - src/shapepose/runtime.py
+        - src/shapepose/train/embedding.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/train/schedule.py
         - data/voxels
         - data/bins/so3_${embedding.bins}.npy
       params:
@@ -134,23 +143,24 @@ stages:
       cmd: python stages/embed_targets.py ${item}
       deps:
         - stages/embed_targets.py
-        - src/shapepose/config.py
-        - src/shapepose/categories.py
         - src/shapepose/atomic.py
-        - src/shapepose/models/embedding.py
-        - src/shapepose/train/embedding.py
-        - src/shapepose/train/epoch_log.py
-        - src/shapepose/train/schedule.py
+        - src/shapepose/categories.py
         - src/shapepose/checkpoint.py
-        - src/shapepose/runtime.py
-        - src/shapepose/losses.py
+        - src/shapepose/config.py
+        - src/shapepose/data/instances.py
+        - src/shapepose/data/matfile.py
+        - src/shapepose/data/targets.py
+        - src/shapepose/data/voxels.py
         - src/shapepose/geometry/bins.py
         - src/shapepose/geometry/pose_error.py
         - src/shapepose/geometry/rotations.py
         - src/shapepose/geometry/so3_grid.py
-        - src/shapepose/data/voxels.py
-        - src/shapepose/data/instances.py
-        - src/shapepose/data/targets.py
+        - src/shapepose/losses.py
+        - src/shapepose/models/embedding.py
+        - src/shapepose/runtime.py
+        - src/shapepose/train/embedding.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/train/schedule.py
         - models/embedding/${item}
         - data/voxels
         - data/prepared/instances.parquet
@@ -163,25 +173,28 @@ stages:
     cmd: python stages/pretrain.py
     deps:
       - stages/pretrain.py
-      - src/shapepose/config.py
-      - src/shapepose/categories.py
       - src/shapepose/atomic.py
-      - src/shapepose/models/regression.py
-      - src/shapepose/train/pretrain.py
-      - src/shapepose/train/batches.py
-      - src/shapepose/train/epoch_log.py
-      - src/shapepose/train/schedule.py
+      - src/shapepose/categories.py
       - src/shapepose/checkpoint.py
-      - src/shapepose/runtime.py
-      - src/shapepose/losses.py
+      - src/shapepose/config.py
+      - src/shapepose/data/augment.py
+      - src/shapepose/data/crops.py
+      - src/shapepose/data/instances.py
+      - src/shapepose/data/matfile.py
+      - src/shapepose/data/meshes.py
+      - src/shapepose/data/prepared.py
+      - src/shapepose/data/targets.py
       - src/shapepose/geometry/bins.py
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/rotations.py
       - src/shapepose/geometry/so3_grid.py
-      - src/shapepose/data/augment.py
-      - src/shapepose/data/instances.py
-      - src/shapepose/data/prepared.py
-      - src/shapepose/data/targets.py
+      - src/shapepose/losses.py
+      - src/shapepose/models/regression.py
+      - src/shapepose/runtime.py
+      - src/shapepose/train/batches.py
+      - src/shapepose/train/epoch_log.py
+      - src/shapepose/train/pretrain.py
+      - src/shapepose/train/schedule.py
       - data/prepared/instances.parquet
       - data/prepared/crops.npy
       - data/prepared/cad
@@ -207,24 +220,27 @@ stages:
       cmd: python stages/train_regressor.py ${key}
       deps:
         - stages/train_regressor.py
-        - src/shapepose/config.py
-        - src/shapepose/categories.py
         - src/shapepose/atomic.py
-        - src/shapepose/models/regression.py
-        - src/shapepose/train/regressor.py
-        - src/shapepose/train/batches.py
-        - src/shapepose/train/pretrain.py
-        - src/shapepose/train/schedule.py
-        - src/shapepose/train/epoch_log.py
+        - src/shapepose/categories.py
         - src/shapepose/checkpoint.py
-        - src/shapepose/runtime.py
-        - src/shapepose/losses.py
-        - src/shapepose/decoding.py
-        - src/shapepose/geometry
+        - src/shapepose/config.py
         - src/shapepose/data/augment.py
+        - src/shapepose/data/crops.py
         - src/shapepose/data/instances.py
+        - src/shapepose/data/matfile.py
+        - src/shapepose/data/meshes.py
         - src/shapepose/data/prepared.py
         - src/shapepose/data/targets.py
+        - src/shapepose/decoding.py
+        - src/shapepose/geometry
+        - src/shapepose/losses.py
+        - src/shapepose/models/regression.py
+        - src/shapepose/runtime.py
+        - src/shapepose/train/batches.py
+        - src/shapepose/train/epoch_log.py
+        - src/shapepose/train/pretrain.py
+        - src/shapepose/train/regressor.py
+        - src/shapepose/train/schedule.py
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
         - data/prepared/cad
@@ -254,22 +270,26 @@ stages:
       cmd: python stages/evaluate.py ${key}
       deps:
         - stages/evaluate.py
-        - src/shapepose/config.py
-        - src/shapepose/categories.py
         - src/shapepose/atomic.py
-        - src/shapepose/evaluation
-        - src/shapepose/models/regression.py
+        - src/shapepose/categories.py
         - src/shapepose/checkpoint.py
-        - src/shapepose/runtime.py
-        - src/shapepose/decoding.py
-        - src/shapepose/geometry
+        - src/shapepose/config.py
         - src/shapepose/data/augment.py
+        - src/shapepose/data/crops.py
         - src/shapepose/data/instances.py
+        - src/shapepose/data/matfile.py
+        - src/shapepose/data/meshes.py
         - src/shapepose/data/prepared.py
+        - src/shapepose/decoding.py
+        - src/shapepose/evaluation
+        - src/shapepose/geometry
+        - src/shapepose/models/regression.py
+        - src/shapepose/runtime.py
         - models/regressor/${key}
         - data/prepared/instances.parquet
         - data/prepared/crops.npy
         - data/prepared/cad
+        - data/prepared/shifted
       params:
         - variants.${key}
         - data.categories
@@ -291,19 +311,20 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
-      - src/shapepose/config.py
-      - src/shapepose/categories.py
       - src/shapepose/atomic.py
-      - src/shapepose/reporting/figures.py
-      - src/shapepose/reporting/published.py
-      - src/shapepose/reporting/tables.py
-      - src/shapepose/synth/render.py
-      - src/shapepose/data/meshes.py
+      - src/shapepose/categories.py
+      - src/shapepose/config.py
       - src/shapepose/data/instances.py
+      - src/shapepose/data/matfile.py
+      - src/shapepose/data/meshes.py
       - src/shapepose/data/targets.py
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/pose_error.py
       - src/shapepose/geometry/rotations.py
+      - src/shapepose/reporting/figures.py
+      - src/shapepose/reporting/published.py
+      - src/shapepose/reporting/tables.py
+      - src/shapepose/synth/render.py
       - ${data.root}
       - metrics/eval
       - metrics/embedding

@@ -92,6 +92,7 @@ data:
   - sofa
   - train
   - tvmonitor
+  novel_categories: []
 profile: cpu
 device:
   precision: bf16
@@ -103,6 +104,8 @@ synth:
   height: 240
   max_objects: 3
   cad_scale: 1
+  train_look: randomized
+  shifted_images: 600
 prepare:
   crop_size: 80
   crop_margin: 0.15

@@ -2,3 +2,4 @@
 name: pascal3d
 root: ???
 categories: [aeroplane, bicycle, boat, bottle, bus, car, chair, diningtable, motorbike, sofa, train, tvmonitor]
+novel_categories: []

@@ -2,3 +2,4 @@
 name: synth
 root: data/synth
 categories: [aeroplane, bicycle, boat, bottle, bus, car, chair, diningtable, motorbike, sofa, train, tvmonitor]
+novel_categories: []

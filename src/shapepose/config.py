@@ -17,7 +17,7 @@ from typing import Any, Optional
 from omegaconf import MISSING, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from shapepose.categories import CATEGORIES
+from shapepose.categories import DATASET_CATEGORIES
 from shapepose.errors import ConfigError
 
 EMBEDDING_KINDS = ("disentangled", "entangled")
@@ -26,6 +26,7 @@ BACKBONES = ("resnet10", "resnet18", "resnet34", "resnet50")
 PRECISIONS = ("fp32", "bf16", "auto")
 SCHEDULES = ("constant", "onecycle")        # shapepose.train.schedule
 BCE_REDUCTIONS = ("mean", "sum")            # shapepose.losses.rotation_bin_loss
+TRAIN_LOOKS = ("default", "randomized")     # shapepose.synth.looks: the training split's look
 
 
 @dataclass
@@ -33,6 +34,7 @@ class DataConfig:
     name: str = MISSING
     root: str = MISSING
     categories: list[str] = MISSING
+    novel_categories: list[str] = MISSING
 
 
 @dataclass
@@ -49,6 +51,8 @@ class SynthConfig:
     height: int = MISSING
     max_objects: int = MISSING
     cad_scale: int = MISSING
+    train_look: str = MISSING
+    shifted_images: int = MISSING
 
 
 @dataclass
@@ -164,16 +168,26 @@ def _check(ok: bool, key: str, expected: str, got: Any) -> None:
 
 def validate(cfg: Config, check_root: bool = False) -> None:
     """Check values beyond their types. ``check_root`` also requires ``data.root`` to exist."""
-    _check(cfg.data.name in ("synth", "pascal3d"), "data.name", "'synth' or 'pascal3d'", cfg.data.name)
-    unknown = [c for c in cfg.data.categories if c not in CATEGORIES]
+    _check(cfg.data.name in DATASET_CATEGORIES, "data.name", f"one of {list(DATASET_CATEGORIES)}",
+           cfg.data.name)
+    known = DATASET_CATEGORIES[cfg.data.name]
+    unknown = [c for c in cfg.data.categories if c not in known]
     _check(not unknown and len(cfg.data.categories) > 0, "data.categories",
-           f"a non-empty subset of {list(CATEGORIES)}", cfg.data.categories)
+           f"a non-empty subset of the {len(known)} categories of data.name={cfg.data.name!r} "
+           f"{list(known) if len(known) <= 12 else f'(unknown: {unknown})'}", cfg.data.categories)
+    novel = cfg.data.novel_categories
+    _check(set(novel) <= set(cfg.data.categories) and len(set(novel)) < len(set(cfg.data.categories)),
+           "data.novel_categories", "a subset of data.categories that leaves a category to train on",
+           novel)
     _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
            cfg.device.precision)
     _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)
     for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
         value = getattr(cfg.synth, name)
         _check(value >= 1, f"synth.{name}", ">= 1", value)
+    _check(cfg.synth.train_look in TRAIN_LOOKS, "synth.train_look", f"one of {TRAIN_LOOKS}",
+           cfg.synth.train_look)
+    _check(cfg.synth.shifted_images >= 0, "synth.shifted_images", ">= 0", cfg.synth.shifted_images)
     _check(cfg.prepare.crop_size >= 16, "prepare.crop_size", ">= 16", cfg.prepare.crop_size)
     _check(0 <= cfg.prepare.crop_margin < 1, "prepare.crop_margin", "in [0, 1)", cfg.prepare.crop_margin)
     _check(len(cfg.bins.sizes) > 0 and all(n >= 1 for n in cfg.bins.sizes), "bins.sizes",

@@ -10,6 +10,7 @@ Procedural kinds: ``stripes``, ``checks``, ``noise``, ``gradient`` (the default 
 
 from __future__ import annotations
 
+import colorsys
 import functools
 from dataclasses import dataclass
 
@@ -80,9 +81,13 @@ def photos(family: str = "training") -> tuple[np.ndarray, ...]:
 
 def random_colour(rng: np.random.Generator) -> np.ndarray:
     """A random saturated-ish RGB colour in [0, 1]."""
-    hsv = np.array([[[rng.uniform(0, 180), rng.uniform(0, 255) ** 0.9 * 1.3, rng.uniform(60, 250)]]])
-    hsv = np.clip(hsv, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0] / 255.0
+    hue, sat, val = rng.uniform(0, 1), min(rng.uniform(0, 255) ** 0.9 * 1.3, 255.0) / 255.0, rng.uniform(60, 250) / 255.0
+    return np.array(colorsys.hsv_to_rgb(hue, sat, val))
+
+
+def _channel_lut(table: np.ndarray) -> np.ndarray:
+    """A (256, 3) table as the (256, 1, 3) uint8 lookup table cv2.LUT applies per channel."""
+    return np.clip(np.rint(table), 0, 255).astype(np.uint8).reshape(256, 1, 3)
 
 
 def photo_crop(rng: np.random.Generator, width: int, height: int, family: str = "training") -> np.ndarray:
@@ -96,15 +101,22 @@ def photo_crop(rng: np.random.Generator, width: int, height: int, family: str = 
     y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
     crop = cv2.resize(img[y0:y0 + ch, x0:x0 + cw], (width, height), interpolation=cv2.INTER_AREA)
     if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    cast = (rng.uniform(0.7, 1.25, 3) * rng.uniform(0.7, 1.15)).astype(np.float32)
-    return cv2.convertScaleAbs(crop.astype(np.float32) * cast)
+        crop = cv2.flip(crop, 1)
+    cast = rng.uniform(0.7, 1.25, 3) * rng.uniform(0.7, 1.15)
+    return cv2.LUT(crop, _channel_lut(np.arange(256)[:, None] * cast))
 
 
 def _blend(t: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
-    """``c1 (1 - t) + c2 t`` per pixel for a weight map ``t`` in [0, 1], uint8 RGB."""
-    t = np.clip(np.asarray(t, np.float32), 0.0, 1.0)[..., None]
-    return cv2.convertScaleAbs(c1.astype(np.float32) + t * (c2 - c1).astype(np.float32))
+    """``c1 (1 - t) + c2 t`` per pixel for a weight map ``t`` in [0, 1] (quantised to 256 levels),
+    uint8 RGB, through a lookup table (numpy broadcasting over a trailing axis of 3 is slow)."""
+    level = cv2.convertScaleAbs(np.asarray(t, np.float32), alpha=255.0)
+    ramp = np.linspace(0.0, 1.0, 256)[:, None]
+    return cv2.LUT(cv2.merge([level, level, level]), _channel_lut(c1 + ramp * (c2 - c1)))
+
+
+def _flat(width: int, height: int, colour: np.ndarray) -> np.ndarray:
+    """An ``(H,W,3)`` uint8 image of one colour (0-255 floats)."""
+    return cv2.merge([np.full((height, width), int(round(v)), np.uint8) for v in colour])
 
 
 def _noise(rng: np.random.Generator, width: int, height: int, cell: int) -> np.ndarray:
@@ -135,16 +147,14 @@ def procedural_texture(rng: np.random.Generator, width: int, height: int,
         t = sum(_noise(rng, width, height, cell) * w for cell, w in ((48, 0.5), (16, 0.3), (5, 0.2)))
         t = (t - t.min()) / max(float(np.ptp(t)), 1e-6)
     elif kind == "mosaic":
-        out = np.empty((height, width, 3), np.uint8)
-        out[:] = c1.astype(np.uint8)
+        out = _flat(width, height, c1)
         for _ in range(int(rng.integers(6, 20))):
             pts = np.stack([rng.integers(-width // 4, width + width // 4, 3),
                             rng.integers(-height // 4, height + height // 4, 3)], 1).astype(np.int32)
             cv2.fillPoly(out, [pts], tuple(int(v) for v in random_colour(rng) * 255))
         return out
     elif kind == "dots":
-        out = np.empty((height, width, 3), np.uint8)
-        out[:] = c1.astype(np.uint8)
+        out = _flat(width, height, c1)
         radius = max(1, int(rng.uniform(1, 8)))
         for _ in range(int(rng.integers(10, 60))):
             centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
@@ -153,9 +163,12 @@ def procedural_texture(rng: np.random.Generator, width: int, height: int,
     elif kind == "voronoi":
         n = int(rng.integers(8, 40))
         sites = np.stack([rng.uniform(0, width, n), rng.uniform(0, height, n)], 1).astype(np.float32)
-        colours = np.stack([random_colour(rng) for _ in range(n)]) * 255
-        d = (xx[..., None] - sites[:, 0]) ** 2 + (yy[..., None] - sites[:, 1]) ** 2
-        return colours[np.argmin(d, axis=2)].astype(np.uint8)
+        colours = (np.stack([random_colour(rng) for _ in range(n)]) * 255).astype(np.uint8)
+        coarse = 4     # cells are large: find the nearest site on a 4x coarser grid
+        cx, cy = xx[:, ::coarse], yy[::coarse]
+        nearest = np.argmin((cx[..., None] - sites[:, 0]) ** 2 + (cy[..., None] - sites[:, 1]) ** 2, axis=2)
+        cells = cv2.resize(nearest.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST)
+        return colours[cells]
     else:
         raise ValueError(f"unknown texture kind {kind!r}")
     return _blend(np.broadcast_to(t, (height, width)), c1, c2)
@@ -190,7 +203,7 @@ def fill_mask(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, sur
     region = image[y0:y1, x0:x1]
     if alpha < 1.0:
         patch = cv2.addWeighted(region, 1.0 - alpha, patch, alpha, 0.0)
-    np.copyto(region, patch, where=mask[y0:y1, x0:x1, None])
+    cv2.copyTo(patch, mask[y0:y1, x0:x1].astype(np.uint8), region)
 
 
 def background(rng: np.random.Generator, width: int, height: int, surfaces: Surfaces) -> np.ndarray:

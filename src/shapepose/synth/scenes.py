@@ -312,8 +312,8 @@ def composite_scene(rng: np.random.Generator, rendered: RenderedScene) -> Scene:
     (visible box, truncated/occluded/difficult from the measured visible fraction)."""
     plan, result = rendered.plan, rendered.result
     width, height = plan.width, plan.height
-    image = np.where(result.instance[..., None] > 0, result.color,
-                     background(rng, width, height, plan.surfaces))
+    image = background(rng, width, height, plan.surfaces)
+    cv2.copyTo(result.color, (result.instance > 0).astype(np.uint8), image)
     occluder = np.zeros((height, width), bool)
     persons: list[np.ndarray] = []
     full_boxes = []

@@ -18,7 +18,7 @@ from torch import nn
 from torchvision.models import resnet
 from torchvision.models.resnet import BasicBlock
 
-FEATURE_DIMS = {"resnet10": 512, "resnet18": 512, "resnet34": 512, "resnet50": 2048}
+FEATURE_DIMS = {"resnet10": 512, "resnet10s": 256, "resnet18": 512, "resnet34": 512, "resnet50": 2048}
 
 
 @dataclass
@@ -36,14 +36,34 @@ class RegressorSpec:
         return asdict(self)
 
 
+def _slim_last_stage(net: resnet.ResNet) -> None:
+    """Make the last stage 256 channels wide instead of 512 (He et al.'s initialisation).
+
+    At 64 px the last stage works on 2x2 maps, where a 512-channel 3x3 convolution runs several
+    times slower on CPU than its FLOPs predict; at 256 channels the network trains about 1.7x
+    faster (benchmarks/bench_backbones.py)."""
+    width = 256
+    net.layer4 = nn.Sequential(BasicBlock(256, width, stride=2, downsample=nn.Sequential(
+        resnet.conv1x1(256, width, stride=2), nn.BatchNorm2d(width))))
+    for module in net.layer4.modules():
+        if isinstance(module, nn.Conv2d):
+            nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(module, nn.BatchNorm2d):
+            nn.init.ones_(module.weight)
+            nn.init.zeros_(module.bias)
+
+
 def build_backbone(name: str, pretrained_weights: str | Path | None = None) -> nn.Module:
-    """A torchvision ResNet without its classifier; ``resnet10`` is BasicBlock [1, 1, 1, 1].
+    """A torchvision ResNet without its classifier; ``resnet10`` is BasicBlock [1, 1, 1, 1] and
+    ``resnet10s`` the same with a 256-channel last stage (:func:`_slim_last_stage`).
 
     ``pretrained_weights`` is a local torchvision ``state_dict`` file (e.g. ImageNet weights); its
     ``fc`` entries are ignored.
     """
-    if name == "resnet10":
+    if name in ("resnet10", "resnet10s"):
         net = resnet.ResNet(BasicBlock, [1, 1, 1, 1])
+        if name == "resnet10s":
+            _slim_last_stage(net)
     elif name in ("resnet18", "resnet34", "resnet50"):
         net = getattr(resnet, name)(weights=None)
     else:

@@ -165,6 +165,8 @@ stages:
         - data/voxels
         - data/prepared/instances.parquet
       params:
+        - seed
+        - embedding.database_rotations
         - device
       outs:
         - data/targets/${item}

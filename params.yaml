@@ -22,6 +22,7 @@ embedding:
   schedule: onecycle
   weight_decay: 0.0
   dropout: false
+  database_rotations: 0
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64

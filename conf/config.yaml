@@ -28,6 +28,7 @@ embedding:
   schedule: constant  # constant (the paper) | onecycle (shapepose.train.schedule)
   weight_decay: 0.0   # AdamW's decoupled decay; 0 = the paper's Adam
   dropout: true       # VoxNet's dropout (0.2, 0.3) in the trunk
+  database_rotations: 0   # shape database: 0 = canonical pose (paper); K = mean over K random poses
 
 # The shared initialisation of the regression backbone (`pretrain`): CAD-model classification on
 # the training images, standing in for ImageNet pretraining; 0 epochs = none (the paper starts from

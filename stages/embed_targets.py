@@ -4,7 +4,8 @@ Reads ``models/embedding/EMBEDDING/model.pt``, ``data/voxels/samples.npz`` and
 ``data/prepared/instances.parquet`` (``shape_id``, ``r00``..``r22``). Writes
 ``data/targets/EMBEDDING/``:
 ``targets.npy`` (N_inst, dim) float32 row-aligned with the table (the GT CAD model rotated by the GT
-rotation), ``shape_db.npy`` (n_shapes, dim) float32 (canonical pose) and ``meta.json``.
+rotation), ``shape_db.npy`` (n_shapes, dim) float32 (the canonical pose, or the mean over
+``embedding.database_rotations`` random rotations) and ``meta.json``.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ def main() -> None:
                         f"{model.n_shapes} as in models/embedding/{embedding}/model.pt "
                         "(re-run training)")
     ids, R = read_instances(TABLE, rotator.n_shapes)
-    targets, shape_db = embed_targets(model, rotator, ids, R, device)
+    targets, shape_db = embed_targets(model, rotator, ids, R, device,
+                                      cfg.embedding.database_rotations, cfg.seed)
     half = model.dim // 2 if embedding == "disentangled" else model.dim
     write_targets(f"data/targets/{embedding}", embedding, targets, shape_db, (0, half))
     print(f"embed_targets: {len(targets)} instances and {len(shape_db)} models embedded "

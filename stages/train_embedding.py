@@ -13,7 +13,7 @@ import sys
 
 from shapepose.atomic import write_json
 from shapepose.config import embedding_from_argv, load_params
-from shapepose.data.voxels import VolumeRotator
+from shapepose.data.voxels import VolumeRotator, voxel_categories
 from shapepose.errors import stage_main
 from shapepose.geometry.so3_grid import read_bins
 from shapepose.runtime import resolve_dtype, seed_everything, select_device, set_threads
@@ -35,8 +35,10 @@ def main() -> None:
                                  alpha=cfg.bins.alpha, beta_deg=cfg.bins.beta_deg,
                                  precision=cfg.device.precision, schedule=e.schedule,
                                  weight_decay=e.weight_decay, dropout=e.dropout,
-                                 bce_reduction=cfg.bins.bce_reduction)
-    _, metrics, errors = train_embedding(settings, rotator, bins, f"models/embedding/{embedding}",
+                                 bce_reduction=cfg.bins.bce_reduction,
+                                 database_rotations=e.database_rotations)
+    _, metrics, errors = train_embedding(settings, rotator, bins, voxel_categories("data/voxels"),
+                                         f"models/embedding/{embedding}",
                                          f"metrics/train/embedding/{embedding}", device,
                                          resolve_dtype(cfg.device.precision, device))
     write_json(f"metrics/embedding/{embedding}.json", {"embedding": embedding, **metrics})

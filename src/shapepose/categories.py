@@ -12,6 +12,11 @@ CAD_COUNTS: dict[str, int] = {
     "chair": 10, "diningtable": 6, "motorbike": 5, "sofa": 6, "train": 4, "tvmonitor": 4,
 }
 
+# PASCAL3D+ categories whose models are (close to) rotationally symmetric about their vertical axis
+# (bottles; round and pedestal tables), so that their pose is partly undefined: Stage I reports the
+# mean pose error of the other categories beside the overall one.
+ROTATIONALLY_SYMMETRIC: tuple[str, ...] = ("bottle", "diningtable")
+
 SHORT_NAMES: dict[str, str] = {
     "aeroplane": "aero", "bicycle": "bike", "boat": "boat", "bottle": "bottle", "bus": "bus",
     "car": "car", "chair": "chair", "diningtable": "dtable", "motorbike": "mbike", "sofa": "sofa",

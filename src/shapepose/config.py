@@ -88,6 +88,7 @@ class EmbeddingConfig:
     schedule: str = MISSING
     weight_decay: float = MISSING
     dropout: bool = MISSING
+    database_rotations: int = MISSING
 
 
 @dataclass
@@ -215,6 +216,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
             _check(value >= 1, f"{section}.{name}", ">= 1", value)
     _check(cfg.pretrain.epochs >= 0, "pretrain.epochs", ">= 0 (0: no shared initialisation)",
            cfg.pretrain.epochs)
+    _check(cfg.embedding.database_rotations >= 0, "embedding.database_rotations",
+           ">= 0 (0: the canonical pose)", cfg.embedding.database_rotations)
     for section in ("embedding", "pretrain", "regressor"):
         part = getattr(cfg, section)
         _check(part.lr > 0, f"{section}.lr", "> 0", part.lr)

@@ -215,6 +215,17 @@ def write_voxel_store(directory: str | Path, models: Sequence, grids: np.ndarray
     (directory / "models.json").write_text(json.dumps(index, indent=2) + "\n")
 
 
+def voxel_categories(directory: str | Path) -> list[str]:
+    """The category of every voxelized model, in ``shape_id`` order (``models.json``)."""
+    path = Path(directory) / "models.json"
+    if not path.is_file():
+        raise DataError(f"{path}: missing (run the voxelize stage)")
+    index = json.loads(path.read_text())
+    if [entry.get("shape_id") for entry in index] != list(range(len(index))):
+        raise DataError(f"{path}: field 'shape_id' must run 0..{len(index) - 1} in order")
+    return [str(entry["category"]) for entry in index]
+
+
 # --------------------------------------------------------------------------------------- binvox
 
 def write_binvox(path: str | Path, vox: np.ndarray, scale: float,

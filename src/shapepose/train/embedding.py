@@ -19,8 +19,10 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,6 +30,7 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from shapepose.atomic import atomic_path
+from shapepose.categories import ROTATIONALLY_SYMMETRIC
 from shapepose.checkpoint import load_checkpoint, resume_path, save_checkpoint, try_resume
 from shapepose.data.voxels import VolumeRotator
 from shapepose.errors import DataError
@@ -43,6 +46,7 @@ from shapepose.train.schedule import learning_rate, make_optimizer, set_learning
 
 STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
+_DATABASE_STREAM = 104729  # the shape database's rotations
 
 
 @dataclass
@@ -64,6 +68,7 @@ class EmbeddingSettings:
     weight_decay: float
     dropout: bool
     bce_reduction: str
+    database_rotations: int
 
     def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
         payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
@@ -118,6 +123,25 @@ def _nearest(queries: torch.Tensor, database: torch.Tensor,
     return dist.argmin(dim=1)
 
 
+@torch.no_grad()
+def shape_database(model: EmbeddingNet, rotator: VolumeRotator, rotations: int, seed: int,
+                   device: torch.device, dtype: torch.dtype | None, batch_size: int = 256) -> torch.Tensor:
+    """The embedding every model is retrieved by, ``(n_shapes, dim)``: with ``rotations = 0`` the
+    model in its canonical pose (the paper's database), else the mean over ``rotations`` uniform
+    random rotations (the same for every model, drawn from ``seed``). The paper notes the database
+    may be embedded "under any pose" since the shape vector is meant to be pose-free; the mean over
+    poses is the estimate of that pose-free vector with the least pose left in it."""
+    n = rotator.n_shapes
+    if rotations == 0:
+        return run_network(model, rotator, torch.arange(n), torch.eye(3).expand(n, 3, 3), device,
+                           dtype, batch_size)["embedding"]
+    R = torch.as_tensor(random_rotations(rotations, np.random.default_rng([seed, _DATABASE_STREAM])),
+                        dtype=torch.float32)
+    ids = torch.arange(n).repeat_interleave(rotations)
+    out = run_network(model, rotator, ids, R.repeat(n, 1, 1), device, dtype, batch_size)["embedding"]
+    return out.view(n, rotations, -1).mean(dim=1)
+
+
 def cross_model_pose_errors(vectors: torch.Tensor, ids: torch.Tensor, R: torch.Tensor) -> np.ndarray:
     """For each volume, the rotation error (degrees) to the volume of another model whose vector is
     nearest: small when the vector encodes pose in the same way for every shape."""
@@ -128,13 +152,13 @@ def cross_model_pose_errors(vectors: torch.Tensor, ids: torch.Tensor, R: torch.T
 
 def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: RotationCodec,
                        ids: torch.Tensor, R: torch.Tensor, device: torch.device,
-                       dtype: torch.dtype | None) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """Held-out metrics on rotated volumes, and the per-sample errors behind the figure."""
+                       dtype: torch.dtype | None, database: torch.Tensor,
+                       categories: Sequence[str]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Held-out metrics on rotated volumes (retrieval against ``database``, see
+    :func:`shape_database`; the pose head per category of ``categories[shape_id]`` too), and the
+    per-sample errors behind the figure."""
     out = run_network(model, rotator, ids, R, device, dtype)
-    canonical = run_network(model, rotator, torch.arange(rotator.n_shapes),
-                            torch.eye(3).expand(rotator.n_shapes, 3, 3), device, dtype)
-    shape_db = model.shape_vector(canonical["embedding"])
-    retrieved = _nearest(model.shape_vector(out["embedding"]), shape_db)
+    retrieved = _nearest(model.shape_vector(out["embedding"]), model.shape_vector(database))
     where = codec.bins.device
     R_pred = codec.decode(out["bin_logits"].to(where), out["sixd"].to(where))[0].cpu()
     pose_err = geodesic_deg(R_pred.double().numpy(), R.double().numpy())
@@ -154,9 +178,19 @@ def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: Rotat
         "random_pair_med_err_deg": float(np.median(chance)),
         "eval_samples": int(len(ids)),
         "n_shapes": int(rotator.n_shapes),
+        "pose_per_category": _per_category(pose_err, ids.numpy(), categories),
     }
+    asymmetric = [c for c in metrics["pose_per_category"] if c not in ROTATIONALLY_SYMMETRIC]
+    metrics["pose_med_err_deg_asymmetric_mean"] = float(np.mean(
+        [metrics["pose_per_category"][c]["med_err_deg"] for c in asymmetric])) if asymmetric else None
     return metrics, {"pose_vector": pose_cross, "shape_vector": shape_cross, "random pair": chance,
                      "pose head": pose_err}
+
+
+def _per_category(err: np.ndarray, ids: np.ndarray, categories: Sequence[str]) -> dict[str, dict]:
+    """MedErr and Acc_pi/6 of the pose head per category (in the order the models list them)."""
+    names = np.asarray(categories)[ids]
+    return {c: pose_figures(err[names == c]) for c in dict.fromkeys(categories)}
 
 
 def pose_independence_figure(errors: dict[str, np.ndarray], embedding: str) -> Figure:
@@ -191,9 +225,16 @@ def write_pose_independence(errors: dict[str, np.ndarray], embedding: str, path:
                                                             metadata={"Software": None})
 
 
+def _evaluate(model: EmbeddingNet, rotator: VolumeRotator, codec: RotationCodec, ids: torch.Tensor,
+              R: torch.Tensor, device: torch.device, dtype: torch.dtype | None,
+              settings: EmbeddingSettings, categories: Sequence[str]) -> tuple[dict[str, Any], dict]:
+    database = shape_database(model, rotator, settings.database_rotations, settings.seed, device, dtype)
+    return evaluate_embedding(model, rotator, codec, ids, R, device, dtype, database, categories)
+
+
 def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: np.ndarray,
-                    model_dir: str | Path, live_dir: str | Path, device: torch.device,
-                    dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
+                    categories: Sequence[str], model_dir: str | Path, live_dir: str | Path,
+                    device: torch.device, dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
                                                          dict[str, np.ndarray]]:
     """Train (or resume) the embedding network; returns it, its held-out metrics and errors.
 
@@ -246,7 +287,8 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
             sums += len(shape_id) * np.array([loss.item()] + [x.item() for x in losses])
         samples_per_s.append(len(ids) / (time.perf_counter() - tic))
         means = sums / len(ids)
-        metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
+        metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype, settings,
+                                    categories)
         log.log({"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
                  "train/delta_r": means[3],
                  **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
@@ -257,7 +299,8 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
               f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
               f"{metrics['pose_med_err_deg']:.1f} deg")
     if not metrics:  # resumed after the last epoch: evaluate the finished network
-        metrics, errors = evaluate_embedding(model, rotator, codec, eval_ids, eval_R, device, dtype)
+        metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype, settings,
+                                    categories)
     with atomic_path(model_dir, directory=True) as tmp:
         save_checkpoint(tmp / "model.pt", model, None, settings.epochs,
                         extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
@@ -281,15 +324,13 @@ def load_embedding_net(path: str | Path, device: torch.device) -> EmbeddingNet:
 
 
 def embed_targets(model: EmbeddingNet, rotator: VolumeRotator, shape_ids: np.ndarray,
-                  rotations: np.ndarray, device: torch.device, batch_size: int = 256
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  rotations: np.ndarray, device: torch.device, database_rotations: int, seed: int,
+                  batch_size: int = 256) -> tuple[np.ndarray, np.ndarray]:
     """Target embeddings (N, dim) float32 of the models ``shape_ids`` rotated by ``rotations``
-    (N,3,3), and the canonical-pose database (n_shapes, dim): the network in fp32 (the targets are
-    regression targets; bf16 would round them to 3 significant digits)."""
+    (N,3,3), and the database (n_shapes, dim) of :func:`shape_database`: the network in fp32 (the
+    targets are regression targets; bf16 would round them to 3 significant digits)."""
     ids = torch.as_tensor(np.asarray(shape_ids, dtype=np.int64))
     R = torch.as_tensor(np.array(rotations, dtype=np.float32))
     targets = run_network(model, rotator, ids, R, device, None, batch_size)["embedding"]
-    n = rotator.n_shapes
-    db = run_network(model, rotator, torch.arange(n), torch.eye(3).expand(n, 3, 3), device, None,
-                     batch_size)["embedding"]
+    db = shape_database(model, rotator, database_rotations, seed, device, None, batch_size)
     return targets.numpy().astype(np.float32), db.numpy().astype(np.float32)

@@ -16,6 +16,7 @@ from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.errors import DataError
 from shapepose.geometry.rotations import euler_to_matrix
+from shapepose.reporting.tables import TABLE_NAMES
 from shapepose.reporting.figures import (DPI, FIGURE_NAMES, category_color, crop_window,
                                          error_cdf_figure,
                                          overlay_panels, pca_2d, pick_pose_failures,
@@ -247,7 +248,7 @@ def test_report_stage_writes_all_tables_and_figures(tmp_path, renderer, monkeypa
     assert figures == sorted(f"{n}.png" for n in FIGURE_NAMES)
     for name in figures:
         assert cv2.imread(str(tmp_path / "reports/figures" / name)) is not None, name
-    assert len(list((tmp_path / "reports/tables").iterdir())) == 15
+    assert len(list((tmp_path / "reports/tables").iterdir())) == 3 * len(TABLE_NAMES)
     first = {n: (tmp_path / "reports/figures" / n).read_bytes() for n in figures}
     stage["main"]()
     assert {n: (tmp_path / "reports/figures" / n).read_bytes() for n in figures} == first

@@ -17,7 +17,7 @@ from shapepose.config import Variant
 from shapepose.errors import DataError
 from shapepose.reporting import published
 from shapepose.reporting.readme import BEGIN, END, update_readme
-from shapepose.reporting.tables import (build_tables, class_mean, format_number, pose_comparison,
+from shapepose.reporting.tables import (TABLE_NAMES, build_tables, class_mean, format_number, pose_comparison,
                                         read_eval_metrics, retrieval_comparison, to_csv, to_latex,
                                         to_markdown, write_tables)
 
@@ -138,9 +138,7 @@ def test_tables_are_byte_identical_for_the_same_metrics(tmp_path):
     write_tables(build_tables(VARIANTS, metrics, "synth"), tmp_path / "a")
     write_tables(build_tables(VARIANTS, metrics, "synth"), tmp_path / "b")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
-    assert names == sorted(f"{t}.{ext}" for t in ("pose_comparison", "retrieval_comparison",
-                                                   "pose_ablation", "error_analysis", "embedding")
-                           for ext in ("md", "tex", "csv"))
+    assert names == sorted(f"{t}.{ext}" for t in TABLE_NAMES for ext in ("md", "tex", "csv"))
     for name in names:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
 
@@ -269,3 +267,34 @@ def test_objectnet3d_per_category_tables_are_transposed(tmp_path):
         data["pose"]["per_category"]["person"] = data["pose"]["per_category"]["car"]
         path.write_text(json.dumps(data))
         build_tables(VARIANTS, metrics, "objectnet3d")
+
+
+def test_robustness_table_sets_the_shifted_split_beside_the_default_one(tmp_path):
+    metrics = write_metrics(tmp_path)
+    path = metrics / "eval" / "full-b32.json"
+    data = json.loads(path.read_text())
+    data["shifted"] = {"n": {"test": 90, "default": 70},
+                       "pose": {"mean": {"med_err_deg": 40.0, "acc_pi6": 0.4}},
+                       "retrieval": {"mean": {"top1": 0.3}}}
+    path.write_text(json.dumps(data))
+    rows = csv_rows(to_csv({t.name: t for t in build_tables(VARIANTS, metrics, "synth")}["robustness"]))
+    assert [r["Variant"] for r in rows] == ["full-b32"]          # the others have no shifted split
+    row = rows[0]
+    assert (row["MedErr ↓"], row["Acc_π/6 ↑"], row["MedErr shifted ↓"], row["Top-1 shifted ↑"]) == \
+        ("12.0", "0.8000", "40.0", "0.300")
+    assert row["Acc kept ↑"] == "0.50"
+
+
+def test_stage_one_pose_per_category_and_without_symmetric_categories(tmp_path):
+    metrics = write_metrics(tmp_path)
+    path = metrics / "embedding" / "disentangled.json"
+    data = json.loads(path.read_text())
+    data["pose_per_category"] = {c: {"med_err_deg": 10.0 * (i + 1), "acc_pi6": 0.5}
+                                 for i, c in enumerate(CATEGORIES)}
+    data["pose_med_err_deg_asymmetric_mean"] = 42.0
+    path.write_text(json.dumps(data))
+    tables = {t.name: t for t in build_tables(VARIANTS, metrics, "synth")}
+    rows = {r["Embedding"]: r for r in csv_rows(to_csv(tables["embedding_pose"]))}
+    assert rows["disentangled"]["aero"] == "10.0" and rows["disentangled"]["tv"] == "120.0"
+    assert rows["disentangled"]["Mean"] == "65.0" and rows["disentangled"]["Mean w/o symmetric"] == "42.0"
+    assert not any(h.startswith("pose_per_category") for h in tables["embedding"].headers)

@@ -19,7 +19,10 @@ END = "<!-- results:end -->"
 SECTIONS = (("pose_ablation", "Pose ablation (paper Table 3)"),
             ("retrieval_comparison", "Shape retrieval (paper Table 2)"),
             ("pose_comparison", "Pose estimation per category (paper Table 1)"),
-            ("error_analysis", "Error analysis (paper Table 4)"))
+            ("error_analysis", "Error analysis (paper Table 4)"),
+            ("robustness", "Robustness: the appearance-shifted split"),
+            ("embedding", "Stage I embedding networks"),
+            ("embedding_pose", "Stage I pose head per category"))
 FIGURES = (("qualitative", "Qualitative results"), ("error_cdf", "Rotation error CDF"),
            ("failures_pose", "Pose failures"), ("failures_retrieval", "Retrieval failures"),
            ("embedding_space", "Embedding space"), ("training_curves", "Training curves"))

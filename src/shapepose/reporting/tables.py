@@ -24,7 +24,8 @@ from typing import Any, Union
 import pandas as pd
 
 from shapepose.atomic import atomic_path
-from shapepose.categories import CATEGORIES, DATASET_CATEGORIES, SHORT_NAMES, short_name
+from shapepose.categories import (CATEGORIES, DATASET_CATEGORIES, ROTATIONALLY_SYMMETRIC, SHORT_NAMES,
+                                  short_name)
 from shapepose.config import EMBEDDING_KINDS, Variant
 from shapepose.errors import DataError
 from shapepose.reporting import published
@@ -39,7 +40,8 @@ SUBSET_LABELS: dict[str, str] = {"default": "Default", "small": "Small objects",
                                  "large": "Large objects", "occluded": "Occluded objects",
                                  "truncated": "Truncated objects"}
 TABLE_NAMES: tuple[str, ...] = ("pose_comparison", "retrieval_comparison", "pose_ablation",
-                                "error_analysis", "embedding")
+                                "error_analysis", "robustness", "embedding", "embedding_pose")
+SHIFTED = "shifted"   # the appearance-shifted test split's key in metrics/eval/<variant>.json
 MISSING = "–"
 
 
@@ -516,8 +518,38 @@ def error_analysis(variants: Sequence[VariantMetrics]) -> Table:
                  headers, latex, tuple(rows), tuple(groups))
 
 
+def robustness(variants: Sequence[VariantMetrics]) -> Table:
+    """Every variant on the default test set and on the appearance-shifted split (class means), and
+    the share of its Acc_π/6 that survives the shift. Variants without a shifted split are left out."""
+    rows: list[tuple[Cell, ...]] = []
+    for v in variants:
+        shifted = v.data.get(SHIFTED)
+        if not shifted:
+            continue
+        cells: list[Cell] = [*_our_label_cells(v)]
+        for figures in (v.data, shifted):
+            cells += [Num(figures["pose"]["mean"]["med_err_deg"], 1, "lower"),
+                      Num(figures["pose"]["mean"]["acc_pi6"], 4, "higher"),
+                      Num(figures["retrieval"]["mean"]["top1"], 3, "higher")]
+        default_acc, shifted_acc = v.data["pose"]["mean"]["acc_pi6"], shifted["pose"]["mean"]["acc_pi6"]
+        ratio = None if _missing(default_acc) or _missing(shifted_acc) or not default_acc else shifted_acc / default_acc
+        rows.append((*cells, Num(ratio, 2, "higher")))
+    headers = ("Method", "Variant", "Dataset", "MedErr ↓", "Acc_π/6 ↑", "Top-1 ↑", "MedErr shifted ↓",
+               "Acc_π/6 shifted ↑", "Top-1 shifted ↑", "Acc kept ↑")
+    latex = ("Method", "Variant", "Dataset", r"$\downarrow$\textit{MedErr}", r"$\uparrow$\textit{Acc}$_{\pi/6}$",
+             r"$\uparrow$Top-1", r"$\downarrow$\textit{MedErr} (shifted)",
+             r"$\uparrow$\textit{Acc}$_{\pi/6}$ (shifted)", r"$\uparrow$Top-1 (shifted)", "Acc kept")
+    return Table("robustness",
+                 "Robustness to appearance: the default test set beside the appearance-shifted split "
+                 "(one plain colour per object, light from below and the side, smooth shading, "
+                 "held-out backgrounds, uniform azimuth), class means on each split's default set. "
+                 "Acc kept = Acc_π/6 shifted / Acc_π/6.",
+                 headers, latex, tuple(rows), tuple(r[2] for r in rows))
+
+
 EMBEDDING_COLUMNS = ("shape_acc_rotated", "shape_retrieval_rotated_top1", "pose_med_err_deg",
                      "pose_acc_pi6")
+PER_CATEGORY_KEY = "pose_per_category"   # Stage I's per-category pose errors (their own table)
 
 
 def _direction(key: str) -> str | None:
@@ -530,7 +562,8 @@ def _direction(key: str) -> str | None:
 
 def embedding_table(metrics: Mapping[str, Mapping[str, float | None]]) -> Table:
     """Stage I: the embedding networks' shape and pose metrics on rotated voxels, one row per embedding."""
-    extra = sorted({k for m in metrics.values() for k in m} - set(EMBEDDING_COLUMNS))
+    extra = sorted({k for m in metrics.values() for k in m
+                    if not k.startswith(PER_CATEGORY_KEY)} - set(EMBEDDING_COLUMNS))
     keys = [k for k in EMBEDDING_COLUMNS if any(k in m for m in metrics.values())] + extra
     digits = {k: 0 if all(isinstance(m.get(k, 0), int) for m in metrics.values())
               else 2 if k.endswith("deg") else 4 for k in keys}
@@ -543,19 +576,39 @@ def embedding_table(metrics: Mapping[str, Mapping[str, float | None]]) -> Table:
                  headers, tuple(latex_escape(h) for h in headers), rows, ("stage1",) * len(rows))
 
 
+def embedding_pose_table(metrics: Mapping[str, Mapping[str, float | None]]) -> Table:
+    """Stage I: the pose head's median error per category on randomly rotated voxels, the mean
+    over categories and the mean over those without rotational symmetry."""
+    categories = [c for c in CATEGORIES
+                  if any(f"{PER_CATEGORY_KEY}.{c}.med_err_deg" in m for m in metrics.values())]
+    rows = tuple((embedding, *(Num(m.get(f"{PER_CATEGORY_KEY}.{c}.med_err_deg"), 1, "lower")
+                              for c in categories),
+                  Num(class_mean([m.get(f"{PER_CATEGORY_KEY}.{c}.med_err_deg") for c in categories]), 1, "lower"),
+                  Num(m.get("pose_med_err_deg_asymmetric_mean"), 1, "lower"))
+                 for embedding, m in metrics.items())
+    headers = ("Embedding", *(SHORT_NAMES[c] for c in categories), "Mean", "Mean w/o symmetric")
+    return Table("embedding_pose",
+                 "Stage I pose head: median rotation error (degrees) per category on randomly rotated "
+                 "voxel models; the last column leaves out the categories with rotationally symmetric "
+                 f"models ({', '.join(SHORT_NAMES[c] for c in ROTATIONALLY_SYMMETRIC)}).",
+                 headers, tuple(latex_escape(h) for h in headers), rows, ("stage1",) * len(rows))
+
+
 def build_tables(variants: Mapping[str, Variant], metrics_dir: str | Path = "metrics",
                  dataset: str | None = None) -> list[Table]:
     """All report tables from ``metrics_dir`` (``eval/``, ``bins/``, ``embedding/``)."""
     metrics_dir = Path(metrics_dir)
     measured = read_all_eval_metrics(variants, metrics_dir / "eval", dataset)
     spacing = read_bin_spacing(metrics_dir / "bins")
+    embedding = read_embedding_metrics(metrics_dir / "embedding")
     return [pose_comparison(measured), retrieval_comparison(measured),
-            pose_ablation(measured, spacing), error_analysis(measured),
-            embedding_table(read_embedding_metrics(metrics_dir / "embedding"))]
+            pose_ablation(measured, spacing), error_analysis(measured), robustness(measured),
+            embedding_table(embedding), embedding_pose_table(embedding)]
 
 
 __all__ = ["Num", "Table", "VariantMetrics", "method_label", "rounded", "format_number",
            "class_mean", "to_markdown", "to_latex", "to_csv", "write_tables", "read_eval_metrics",
            "read_all_eval_metrics", "read_bin_spacing", "read_embedding_metrics", "pose_comparison",
-           "retrieval_comparison", "pose_ablation", "error_analysis", "embedding_table",
+           "retrieval_comparison", "pose_ablation", "error_analysis", "robustness", "embedding_table",
+           "embedding_pose_table",
            "build_tables", "TABLE_NAMES", "DATASET_LABELS"]

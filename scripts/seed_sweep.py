@@ -1,13 +1,17 @@
-"""Stage II over several seeds: mean +- std of the key comparison (full vs entangled vs noemb).
+"""Stage II over several seeds: mean +- std of every variant the paper's claims compare, and each
+claim called *holds*, *fails* or *tie*.
 
-Reuses the committed pipeline's Stage I products (`data/prepared`, `data/bins`, `data/targets`, i.e.
-the dataset and embedding networks of params.yaml's seed) and retrains and evaluates only the
-regression networks with other seeds, so the spread shown is that of Stage II training (init, batch
-order, augmentation). Seed `params.seed` is read from `metrics/eval/`; other seeds are trained into
-`experiments/seeds/<seed>/`, whose results are reused while params and data are unchanged (delete
-the folder after a code change). Writes `reports/seed_sweep.md`.
+Reuses the committed pipeline's products up to Stage II's input (`data/prepared`, `data/bins`,
+`data/targets`, `models/pretrain`: the dataset, embedding networks and shared initialisation of
+params.yaml's seed) and retrains and evaluates only the regression networks with other seeds, so the
+spread shown is that of Stage II training (init of the heads, batch order, augmentation). Seed
+`params.seed` is read from `metrics/eval/`; other seeds are trained into `experiments/seeds/<seed>/`,
+whose results are reused while params and data are unchanged (delete the folder after a code
+change). A claim compares two variants on a figure: the difference of their means is called in the
+paper's direction (*holds*) or against it (*fails*) only when it exceeds two standard errors of the
+difference, sqrt(s_a^2 / n + s_b^2 / n); otherwise *tie*. Writes `reports/seed_sweep.md`.
 
-Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2 --variants full-b32 entangled-b32 noemb-b32`
+Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2`
 """
 
 from __future__ import annotations
@@ -24,21 +28,9 @@ from shapepose.config import Config, load_params, variant_of
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
+from shapepose.reporting.claims import FIGURES, claims_table, figure
 from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.runtime import resolve_dtype, select_device
-
-# (path to the class mean in metrics/eval/<variant>.json, column title, digits)
-FIGURES = ((("pose", "mean", "med_err_deg"), "MedErr ↓", 1), (("pose", "mean", "acc_pi6"), "Acc_π/6 ↑", 3),
-           (("retrieval", "mean", "top1"), "Top-1 ↑", 3),
-           (("retrieval", "by_classifier", "mean", "top1"), "Top-1 by classifier ↑", 3))
-
-
-def figure(metrics: dict, path: tuple[str, ...]) -> float:
-    """The value at ``path`` in a metrics dict."""
-    for key in path:
-        metrics = metrics[key]
-    return float(metrics)
-
 
 def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) -> dict:
     """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json`` and
@@ -64,7 +56,8 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32", "noemb-b32"])
+    parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32", "noemb-b32",
+                                                          "noemb-b1", "noemb-b576"])
     parser.add_argument("--root", type=Path, default=Path("experiments/seeds"))
     args = parser.parse_args()
     base = load_params()
@@ -80,12 +73,15 @@ def main() -> None:
              "|---|" + "---|" * (len(FIGURES) + 1)]
     for variant, runs in results.items():
         cells, per_seed = [], []
-        for path, _, digits in FIGURES:
+        for path, _, digits, _ in FIGURES:
             vals = np.array([figure(r, path) for r in runs])
             cells.append(f"{vals.mean():.{digits}f} ± {vals.std(ddof=1):.{digits}f}")
         for r in runs:
-            per_seed.append(" / ".join(f"{figure(r, path):.{digits}f}" for path, _, digits in FIGURES[:3]))
+            per_seed.append(" / ".join(f"{figure(r, path):.{digits}f}" for path, _, digits, _ in FIGURES[:3]))
         lines.append(f"| {variant} | " + " | ".join(cells) + " | " + "; ".join(per_seed) + " |")
+    lines += ["", f"The paper's claims over the {len(seeds)} seeds (gain: the difference of the means in "
+              "the claim's favour; *holds* / *fails* only beyond two standard errors of the "
+              "difference, else *tie*):", "", *claims_table(results)]
     with atomic_path("reports/seed_sweep.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

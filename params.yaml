@@ -22,7 +22,7 @@ embedding:
   schedule: onecycle
   weight_decay: 0.0
   dropout: false
-  database_rotations: 0
+  database_rotations: 32
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64
@@ -71,7 +71,7 @@ regressor:
     delta_r: 1.0
     bin_t: 1.0
     delta_t: 1.0
-  backbone: resnet10
+  backbone: resnet10s
   image_size: 64
   epochs: 2
   batch_size: 64
@@ -99,7 +99,7 @@ device:
   precision: bf16
   workers: 2
 synth:
-  train_images: 2400
+  train_images: 20000
   test_images: 900
   width: 320
   height: 240

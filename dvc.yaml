@@ -235,6 +235,7 @@ stages:
         - src/shapepose/geometry
         - src/shapepose/losses.py
         - src/shapepose/models/regression.py
+        - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - src/shapepose/train/batches.py
         - src/shapepose/train/epoch_log.py
@@ -284,6 +285,7 @@ stages:
         - src/shapepose/evaluation
         - src/shapepose/geometry
         - src/shapepose/models/regression.py
+        - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - models/regressor/${key}
         - data/prepared/instances.parquet
@@ -295,6 +297,7 @@ stages:
         - data.categories
         - data.name
         - regressor.batch_size
+        - retrieval
         - device
       outs:
         - data/eval/${key}

@@ -22,6 +22,8 @@ embedding:
   schedule: onecycle
   weight_decay: 0.0
   dropout: false
+  shape_loss: ce
+  triplet_margin: 1.0
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64
@@ -63,6 +65,8 @@ regressor:
   pretrained_weights: null
   schedule: onecycle
   weight_decay: 0.05
+  shape_loss: ce
+  triplet_margin: 0.5
   loss_weights:
     embed: 10.0
     cls: 1.0
@@ -74,6 +78,8 @@ regressor:
   image_size: 64
   epochs: 2
   batch_size: 64
+retrieval:
+  index: auto
 report:
   qualitative_variant: full-b32
 data:
@@ -104,6 +110,7 @@ synth:
   height: 240
   max_objects: 3
   cad_scale: 1
+  models_per_category: null
   train_look: randomized
   shifted_images: 600
 prepare:

@@ -32,7 +32,8 @@ def main() -> None:
     args = parser.parse_args()
     cats = list(CATEGORIES)
     cfg = SynthConfig(train_images=args.images * 2 // 3, test_images=args.images - args.images * 2 // 3,
-                      width=args.width, height=args.height, max_objects=3, cad_scale=1)
+                      width=args.width, height=args.height, max_objects=3, cad_scale=1,
+                      models_per_category=None)
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         stats = generate_dataset(cfg, cats, 0, Path(tmp) / "parallel", args.workers)

@@ -1,5 +1,6 @@
 # Hydra source of truth. `params.yaml` is the composition of this file (committed; DVC writes it
-# again on `dvc exp run -S ...`). Groups: data (synth | pascal3d), profile (smoke | cpu | paper).
+# again on `dvc exp run -S ...`). Groups: data (synth | pascal3d | objectnet3d | objectnet3d_novel),
+# profile (smoke | cpu | paper | large).
 defaults:
   - _self_
   - data: synth
@@ -28,6 +29,12 @@ embedding:
   schedule: constant  # constant (the paper) | onecycle (shapepose.train.schedule)
   weight_decay: 0.0   # AdamW's decoupled decay; 0 = the paper's Adam
   dropout: true       # VoxNet's dropout (0.2, 0.3) in the trunk
+  # The shape term: ce (the paper: cross-entropy over the CAD models, a classifier head) | triplet
+  # (paper §3.1's alternative for large databases: a triplet ranking loss on the shape vector, the
+  # same model under two rotations as positives, the closest other model in the batch as negative;
+  # no classifier head).
+  shape_loss: ce
+  triplet_margin: 1.0 # L2 margin of the triplet loss
 
 # The shared initialisation of the regression backbone (`pretrain`): CAD-model classification on
 # the training images, standing in for ImageNet pretraining; 0 epochs = none (the paper starts from
@@ -60,8 +67,18 @@ regressor:
   pretrained_weights: null  # a local torchvision state_dict file (ImageNet), or null
   schedule: constant
   weight_decay: 0.0
+  # The shape term of variants with an embedding: ce (the paper: a classifier head) | triplet (the
+  # predicted shape vector nearer its model's database vector than the nearest other model's, by
+  # the margin; no classifier head, retrieval by the nearest embedding only). `none` variants keep ce.
+  shape_loss: ce
+  triplet_margin: 0.5 # fraction of the database's median nearest-neighbour distance
   # Weights of the six loss terms (the paper sums them unweighted: all 1).
   loss_weights: {embed: 1.0, cls: 1.0, bin_r: 1.0, delta_r: 1.0, bin_t: 1.0, delta_t: 1.0}
+
+# Shape retrieval in `evaluate`: exact (brute force, torch) | flat (faiss, exact) | ivf | hnsw
+# (faiss, approximate) | auto (exact up to shapepose.retrieval_index.AUTO_EXACT_MAX models, hnsw above).
+retrieval:
+  index: auto
 
 report:
   qualitative_variant: full-b32

@@ -34,8 +34,10 @@ FIGURES = ((("pose", "mean", "med_err_deg"), "MedErr ↓", 1), (("pose", "mean",
 
 
 def figure(metrics: dict, path: tuple[str, ...]) -> float:
-    """The value at ``path`` in a metrics dict."""
+    """The value at ``path`` in a metrics dict (NaN where it is absent: no classifier)."""
     for key in path:
+        if key not in metrics:
+            return float("nan")
         metrics = metrics[key]
     return float(metrics)
 

@@ -35,7 +35,8 @@ def main() -> None:
                                  alpha=cfg.bins.alpha, beta_deg=cfg.bins.beta_deg,
                                  precision=cfg.device.precision, schedule=e.schedule,
                                  weight_decay=e.weight_decay, dropout=e.dropout,
-                                 bce_reduction=cfg.bins.bce_reduction)
+                                 bce_reduction=cfg.bins.bce_reduction, shape_loss=e.shape_loss,
+                                 triplet_margin=e.triplet_margin)
     _, metrics, errors = train_embedding(settings, rotator, bins, f"models/embedding/{embedding}",
                                          f"metrics/train/embedding/{embedding}", device,
                                          resolve_dtype(cfg.device.precision, device))

@@ -1,4 +1,4 @@
-"""Imports only run downward: plumbing, then geometry and data, then the networks and what both
+"""Imports only run downward: plumbing, then geometry, retrieval indices and data, then the networks and what both
 training and evaluation share (decoding, checkpoints, runtime), then training and evaluation side by
 side, then reporting and the command line. Within a level a module imports only from its own package.
 """
@@ -11,7 +11,8 @@ from import_graph import imported_modules, module_name, project_modules
 
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories"),
-    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.geometry"),
+    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.geometry",
+     "shapepose.retrieval_index"),
     ("shapepose.data",),
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
      "shapepose.checkpoint", "shapepose.runtime"),

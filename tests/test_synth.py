@@ -170,6 +170,7 @@ def _tree_digest(root: Path) -> str:
 
 
 TINY = SynthConfig(train_images=14, test_images=10, width=96, height=72, max_objects=3, cad_scale=1,
+                   models_per_category=None,
                    train_look="randomized", shifted_images=0)
 CATS = ["car", "chair", "bottle", "tvmonitor"]
 

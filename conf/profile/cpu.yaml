@@ -3,7 +3,7 @@
 profile: cpu
 device: {precision: bf16, workers: 2}
 synth: {train_images: 2400, test_images: 900, width: 320, height: 240, max_objects: 3, cad_scale: 1,
-        train_look: randomized, shifted_images: 600}
+        models_per_category: null, train_look: randomized, shifted_images: 600}
 prepare: {crop_size: 80, crop_margin: 0.15}
 bins: {bce_reduction: sum}
 embedding: {epochs: 10, samples_per_epoch: 5000, batch_size: 64, eval_samples: 2000, lr: 3.0e-3,

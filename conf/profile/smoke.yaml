@@ -3,7 +3,7 @@
 profile: smoke
 device: {precision: bf16, workers: 2}
 synth: {train_images: 60, test_images: 30, width: 160, height: 120, max_objects: 2, cad_scale: 1,
-        train_look: randomized, shifted_images: 24}
+        models_per_category: null, train_look: randomized, shifted_images: 24}
 prepare: {crop_size: 48, crop_margin: 0.15}
 bins: {bce_reduction: sum}
 embedding: {epochs: 1, samples_per_epoch: 256, batch_size: 64, eval_samples: 256, lr: 3.0e-3,

@@ -1,6 +1,7 @@
 """``shapepose`` command line: run a trained model on your own photos.
 
-``shapepose predict IMAGE --box x1,y1,x2,y2 [--box ...] [--boxes FILE.json] [--model DIR] [--out DIR]``
+``shapepose predict IMAGE --box x1,y1,x2,y2 [--box ...] [--boxes FILE.json] [--model DIR] [--out DIR]
+[--index auto]``
 prints, for every box, the retrieved CAD model, its top-5, the rotation (matrix and PASCAL3D+ angles),
 the up-to-scale translation and the bin confidence, and writes an overlay PNG per image and the
 retrieved CAD model per box. Boxes are pixel coordinates, 0-based, x2/y2 exclusive (as in the
@@ -28,6 +29,7 @@ from shapepose.errors import DataError
 from shapepose.evaluation.inference import TrainedRegressor, load_regressor
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_euler
+from shapepose.retrieval_index import INDEX_KINDS
 from shapepose.runtime import autocast, resolve_dtype, select_device
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
@@ -145,8 +147,9 @@ def predict_image(trained: TrainedRegressor, models: list[CadModel], image_path:
     px, py, dist = translation_to_camera(t, net_boxes[:, 0] - side / 2, net_boxes[:, 1] - side / 2,
                                          side, side, np.full(len(boxes), FOCAL_PX))
     az, el, th = matrix_to_euler(R)
-    top = pred.get("embedding_top", pred["classifier_top"]).cpu().numpy()
-    scores = (-pred["embedding_dist"] if "embedding_top" in pred else pred["classifier_scores"]).cpu().numpy()
+    by_embedding = "embedding_top" in pred
+    top = (pred["embedding_top"] if by_embedding else pred["classifier_top"]).cpu().numpy()
+    scores = (-pred["embedding_dist"] if by_embedding else pred["classifier_scores"]).cpu().numpy()
     results = []
     for k, box in enumerate(boxes):
         shape = models[int(pred["shape"][k])]
@@ -199,7 +202,7 @@ def cmd_predict(args: argparse.Namespace) -> None:
         raise UsageError(f"--model {model_dir}: no such model directory")
     device = select_device()
     try:
-        trained = load_regressor(model_dir, device)
+        trained = load_regressor(model_dir, device, args.index)
         n_shapes, fingerprint = cad_index(args.cad)
     except (FileNotFoundError, DataError) as exc:
         raise UsageError(str(exc)) from None
@@ -228,6 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="a model directory (default: best variant of the last dvc repro)")
     p.add_argument("--cad", default="data/prepared/cad", help="the CAD database the model was trained on")
     p.add_argument("--out", default="predictions", help="where overlays and meshes are written")
+    p.add_argument("--index", default="auto", choices=INDEX_KINDS,
+                   help="how the shape database is searched (shapepose.retrieval_index; default auto: "
+                        "exact search for small databases)")
     p.add_argument("--no-outputs", action="store_true", help="print JSON only")
     p.set_defaults(func=cmd_predict)
     return parser

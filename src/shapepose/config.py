@@ -27,6 +27,8 @@ PRECISIONS = ("fp32", "bf16", "auto")
 SCHEDULES = ("constant", "onecycle")        # shapepose.train.schedule
 BCE_REDUCTIONS = ("mean", "sum")            # shapepose.losses.rotation_bin_loss
 TRAIN_LOOKS = ("default", "randomized")     # shapepose.synth.looks: the training split's look
+SHAPE_LOSSES = ("ce", "triplet")            # shapepose.losses: shape_loss | triplet losses
+INDEX_KINDS = ("exact", "flat", "ivf", "hnsw", "auto")  # shapepose.retrieval_index
 
 
 @dataclass
@@ -51,6 +53,7 @@ class SynthConfig:
     height: int = MISSING
     max_objects: int = MISSING
     cad_scale: int = MISSING
+    models_per_category: Optional[int] = MISSING
     train_look: str = MISSING
     shifted_images: int = MISSING
 
@@ -88,6 +91,8 @@ class EmbeddingConfig:
     schedule: str = MISSING
     weight_decay: float = MISSING
     dropout: bool = MISSING
+    shape_loss: str = MISSING
+    triplet_margin: float = MISSING
 
 
 @dataclass
@@ -128,6 +133,8 @@ class RegressorConfig:
     pretrained_weights: Optional[str] = MISSING
     schedule: str = MISSING
     weight_decay: float = MISSING
+    shape_loss: str = MISSING
+    triplet_margin: float = MISSING
     loss_weights: LossWeights = field(default_factory=LossWeights)
 
 
@@ -137,6 +144,13 @@ class Variant:
 
     embedding: str = MISSING
     bins: int = MISSING
+
+
+@dataclass
+class RetrievalConfig:
+    """How evaluation searches the shape database (``shapepose.retrieval_index``)."""
+
+    index: str = MISSING
 
 
 @dataclass
@@ -158,6 +172,7 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     regressor: RegressorConfig = field(default_factory=RegressorConfig)
     variants: dict[str, Variant] = MISSING
+    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
 
 
@@ -185,6 +200,11 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
         value = getattr(cfg.synth, name)
         _check(value >= 1, f"synth.{name}", ">= 1", value)
+    per_category = cfg.synth.models_per_category
+    _check(per_category is None or per_category >= 1, "synth.models_per_category",
+           "null (PASCAL3D+'s counts times synth.cad_scale) or >= 1", per_category)
+    _check(per_category is None or cfg.synth.cad_scale == 1, "synth.cad_scale",
+           "1 when synth.models_per_category is set", cfg.synth.cad_scale)
     _check(cfg.synth.train_look in TRAIN_LOOKS, "synth.train_look", f"one of {TRAIN_LOOKS}",
            cfg.synth.train_look)
     _check(cfg.synth.shifted_images >= 0, "synth.shifted_images", ">= 0", cfg.synth.shifted_images)
@@ -220,6 +240,16 @@ def validate(cfg: Config, check_root: bool = False) -> None:
         _check(part.lr > 0, f"{section}.lr", "> 0", part.lr)
         _check(part.schedule in SCHEDULES, f"{section}.schedule", f"one of {SCHEDULES}", part.schedule)
         _check(part.weight_decay >= 0, f"{section}.weight_decay", ">= 0", part.weight_decay)
+    for section in ("embedding", "regressor"):
+        part = getattr(cfg, section)
+        _check(part.shape_loss in SHAPE_LOSSES, f"{section}.shape_loss", f"one of {SHAPE_LOSSES}",
+               part.shape_loss)
+        _check(part.triplet_margin > 0, f"{section}.triplet_margin", "> 0", part.triplet_margin)
+    _check(cfg.embedding.shape_loss == "ce" or cfg.embedding.batch_size % 2 == 0,
+           "embedding.batch_size", "even with embedding.shape_loss=triplet (a batch holds pairs: "
+           "each model under two rotations)", cfg.embedding.batch_size)
+    _check(cfg.retrieval.index in INDEX_KINDS, "retrieval.index", f"one of {INDEX_KINDS}",
+           cfg.retrieval.index)
     for name, weight in dataclasses.asdict(cfg.regressor.loss_weights).items():
         _check(weight >= 0, f"regressor.loss_weights.{name}", ">= 0", weight)
     r = cfg.regressor

@@ -1,6 +1,8 @@
 """The training losses of both networks (paper §3.1, §3.2).
 
-L = L_embed + L_cls + L_bin_r + L_delta_r + L_bin_t + L_delta_t. Every loss is computed in fp32 with
+L = L_embed + L_cls + L_bin_r + L_delta_r + L_bin_t + L_delta_t, where the shape term L_cls is the
+cross-entropy of a classifier over the CAD models or, for large databases, a triplet ranking loss on
+the shape vector (paper §3.1, after FaceNet) with hard negatives. Every loss is computed in fp32 with
 autocast disabled, whatever precision the network ran in: its inputs are cast with ``.float()``.
 """
 
@@ -81,3 +83,58 @@ def embedding_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def shape_loss(logits: torch.Tensor, shape_id: torch.Tensor) -> torch.Tensor:
     """Cross-entropy of the shape classifier's logits ``(B, S)`` against the CAD model id ``(B,)``."""
     return F.cross_entropy(logits.float(), shape_id)
+
+
+def pairwise_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Euclidean distances ``(A, B)`` between the rows of ``a`` ``(A, d)`` and ``b`` ``(B, d)``,
+    with a gradient that stays finite where two rows coincide (the square is clamped above 0)."""
+    square = (a * a).sum(1, keepdim=True) + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    return square.clamp_min(1e-12).sqrt()
+
+
+def hardest_negatives(distances: torch.Tensor, query_ids: torch.Tensor,
+                      candidate_ids: torch.Tensor) -> torch.Tensor:
+    """For each query (row of ``distances`` ``(Q, C)``), the column of the nearest candidate of
+    another model (``candidate_ids != query_ids``); a query with none gets column 0 and infinite
+    distance in :func:`batch_triplet_loss`."""
+    same = query_ids[:, None] == candidate_ids[None, :]
+    return distances.masked_fill(same, float("inf")).argmin(dim=1)
+
+
+def _hinge(positive: torch.Tensor, negative: torch.Tensor, margin: float) -> torch.Tensor:
+    """Mean over the anchors of max(0, d(a, p) - d(a, n) + margin)."""
+    return F.relu(positive - negative + margin).mean()
+
+
+@_fp32
+def batch_triplet_loss(vectors: torch.Tensor, ids: torch.Tensor, margin: float) -> torch.Tensor:
+    """Triplet ranking loss within a batch (Stage I): every vector ``(B, d)`` is an anchor, its
+    positive the farthest other vector of the same model, its negative the nearest vector of another
+    model ("batch hard", Hermans et al. 2017). Anchors without a positive in the batch are left out
+    (the loss is 0 when none has one). L2 distances, as retrieval compares them."""
+    v = vectors.float()
+    dist = pairwise_distances(v, v)
+    rows = torch.arange(len(ids), device=ids.device)
+    same = ids[:, None] == ids[None, :]
+    positive_mask = same & (rows[:, None] != rows[None, :])
+    has_positive = positive_mask.any(dim=1)
+    if not bool(has_positive.any()):
+        return v.sum() * 0.0
+    positive = dist.masked_fill(~positive_mask, float("-inf")).amax(dim=1)
+    negative = dist[rows, hardest_negatives(dist, ids, ids)].masked_fill(same.all(dim=1), float("inf"))
+    return _hinge(positive[has_positive], negative[has_positive], margin)
+
+
+@_fp32
+def database_triplet_loss(pred: torch.Tensor, database: torch.Tensor, shape_id: torch.Tensor,
+                          margin: float) -> torch.Tensor:
+    """Triplet ranking loss against the shape database (Stage II): the predicted shape vector
+    ``(B, d)`` is the anchor, its model's database vector (``database`` ``(M, d)``, fixed) the
+    positive, the nearest database vector of another model the negative. Ranking against the whole
+    database, not the batch, is what retrieval does: a test object is missed exactly when another
+    model's vector is nearer than its own."""
+    dist = pairwise_distances(pred.float(), database.float())
+    rows = torch.arange(len(shape_id), device=shape_id.device)
+    models = torch.arange(len(database), device=shape_id.device)
+    negative = hardest_negatives(dist, shape_id, models)
+    return _hinge(dist[rows, shape_id], dist[rows, negative], margin)

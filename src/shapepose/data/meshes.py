@@ -84,7 +84,8 @@ def numbered_off_files(folder: Path) -> list[Path] | None:
     models); None when the folder is absent or holds none."""
     if not folder.is_dir():
         return None
-    files = sorted(p for p in folder.glob("*.off") if re.fullmatch(r"\d+\.off", p.name))
+    files = sorted((p for p in folder.glob("*.off") if re.fullmatch(r"\d+\.off", p.name)),
+                   key=lambda p: (int(p.stem), p.name))   # 99.off before 100.off
     expected = [f"{i:02d}.off" for i in range(1, len(files) + 1)]
     if [p.name for p in files] != expected:
         raise DataError(f"{folder}: expected CAD files {expected[:3]}... numbered 01..{len(files):02d}, "

@@ -31,8 +31,11 @@ class TrainedRegressor:
     n_shapes: int
 
 
-def load_regressor(model_dir: str | Path, device: torch.device) -> TrainedRegressor:
-    """Load ``model_dir/model.pt`` (+ ``bins.npy``, ``shape_db.npy``, ``meta.json``)."""
+def load_regressor(model_dir: str | Path, device: torch.device, index: str = "exact"
+                   ) -> TrainedRegressor:
+    """Load ``model_dir/model.pt`` (+ ``bins.npy``, ``shape_db.npy``, ``meta.json``); its shape
+    database is searched through a retrieval index of kind ``index``
+    (:mod:`shapepose.retrieval_index`)."""
     model_dir = Path(model_dir)
     meta_path = model_dir / "meta.json"
     if not meta_path.is_file():
@@ -51,6 +54,7 @@ def load_regressor(model_dir: str | Path, device: torch.device) -> TrainedRegres
         translation=TranslationCodec.from_dict(meta["translation"]),
         shape_db=shape_db,
         retrieval_slice=tuple(meta["retrieval_slice"]),
+        index=index,
     ).to(device)
     return TrainedRegressor(model=model, decoder=decoder, image_size=int(meta["image_size"]),
                             variant=meta["variant"], cad_fingerprint=meta["cad_fingerprint"],

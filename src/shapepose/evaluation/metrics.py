@@ -95,13 +95,15 @@ def _retrieval_by(sub: pd.DataFrame, column: str, categories: list[str]) -> dict
 
 def evaluate_predictions(pred: pd.DataFrame, categories: list[str]) -> dict:
     """The metrics of a predictions table (columns: category, shape_id, rot_err_deg,
-    retrieval_correct, pred_shape_id_classifier, optional pred_shape_id_embedding, flags, box,
-    t_err_xy, t_rel_err_z)."""
+    retrieval_correct, pred_shape_id_classifier and pred_shape_id_embedding (-1 throughout where
+    the network has no such retrieval: ``by_classifier`` / ``by_embedding`` are then left out),
+    flags, box, t_err_xy, t_rel_err_z)."""
     masks = subset_masks(pred)
     default = pred[masks["default"]]
     main = _group_figures(default, categories)
     retrieval = dict(main["retrieval"])
-    retrieval["by_classifier"] = _retrieval_by(default, "pred_shape_id_classifier", categories)
+    if (pred["pred_shape_id_classifier"] >= 0).all():
+        retrieval["by_classifier"] = _retrieval_by(default, "pred_shape_id_classifier", categories)
     if "pred_shape_id_embedding" in pred and (pred["pred_shape_id_embedding"] >= 0).all():
         retrieval["by_embedding"] = _retrieval_by(default, "pred_shape_id_embedding", categories)
     subsets = {}

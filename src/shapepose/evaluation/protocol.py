@@ -30,7 +30,8 @@ CARRIED_COLUMNS = ["instance_id", "image_path", "category", "shape_id", "cad_ind
 @torch.no_grad()
 def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, batch_size: int,
                  dtype: torch.dtype | None, device: torch.device) -> pd.DataFrame:
-    """Predictions (rotation, translation, retrieval, scores) for table rows, one row each."""
+    """Predictions (rotation, translation, retrieval, scores) for table rows, one row each; a
+    retrieval that the network cannot make (no classifier, no embedding) is -1 in its column."""
     df = data.table.iloc[rows].reset_index(drop=True)
     boxes = object_boxes(data.table)[rows]
     parts: list[dict[str, np.ndarray]] = []
@@ -64,8 +65,12 @@ def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, ba
     px, py, dist = translation_to_camera(t_pred, boxes[:, 0] - side / 2, boxes[:, 1] - side / 2,
                                          side, side, (df["viewport"] * df["focal"]).to_numpy())
     out_df["pred_px"], out_df["pred_py"], out_df["pred_distance"] = px, py, dist
-    out_df["pred_shape_id_classifier"] = pred["classifier_top"][:, 0].astype(np.int64)
-    out_df["classifier_score"] = pred["classifier_scores"][:, 0].astype(np.float64)
+    if "classifier_top" in pred:
+        out_df["pred_shape_id_classifier"] = pred["classifier_top"][:, 0].astype(np.int64)
+        out_df["classifier_score"] = pred["classifier_scores"][:, 0].astype(np.float64)
+    else:  # trained with the triplet shape loss: no classifier
+        out_df["pred_shape_id_classifier"] = -1
+        out_df["classifier_score"] = np.nan
     if "embedding_top" in pred:
         out_df["pred_shape_id_embedding"] = pred["embedding_top"][:, 0].astype(np.int64)
         out_df["embedding_dist"] = pred["embedding_dist"][:, 0].astype(np.float64)

@@ -2,7 +2,9 @@
 shape/pose embedding, with a shape classifier and a bin-and-delta pose head.
 
 ``disentangled``: the embedding splits into a shape half (read only by the shape classifier) and a
-pose half (read only by the pose head). ``entangled``: both heads read the whole embedding.
+pose half (read only by the pose head). ``entangled``: both heads read the whole embedding. Without
+the classifier (``classifier=False``, trained with a triplet loss on the shape vector instead) the
+network has no shape logits: shapes are told apart by the distance between shape vectors alone.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import torch
 from torch import nn
 
 from shapepose.config import EMBEDDING_KINDS
+
 INPUT_SIZE = 32
 TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-pool 2 (6³)
 
@@ -19,16 +22,18 @@ class EmbeddingNet(nn.Module):
     """VoxNet trunk -> ``dim`` embedding -> shape logits, N bin logits and N 6D deltas."""
 
     def __init__(self, embedding: str, n_shapes: int, n_bins: int, dim: int = 1024,
-                 dropout: bool = True):
+                 dropout: bool = True, classifier: bool = True):
         """``dropout``: VoxNet's dropout after each block (0.2, 0.3); without it the same trunk
-        learns pose faster from the endless online rotations, which cannot be overfitted."""
+        learns pose faster from the endless online rotations, which cannot be overfitted.
+        ``classifier``: the shape classifier head (the paper's cross-entropy); none for a triplet
+        loss."""
         super().__init__()
         if embedding not in EMBEDDING_KINDS:
             raise ValueError(f"embedding must be one of {EMBEDDING_KINDS}, got {embedding!r}")
         if dim < 2 or dim % 2:
             raise ValueError(f"embedding dim must be an even number >= 2, got {dim}")
         self.embedding, self.n_shapes, self.n_bins, self.dim = embedding, n_shapes, n_bins, dim
-        self.dropout = bool(dropout)
+        self.dropout, self.classifier = bool(dropout), bool(classifier)
         self.trunk = nn.Sequential(
             nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
@@ -36,14 +41,14 @@ class EmbeddingNet(nn.Module):
             nn.Flatten(), nn.Linear(TRUNK_FEATURES, dim),
         )
         head_in = dim // 2 if embedding == "disentangled" else dim
-        self.shape_head = nn.Linear(head_in, n_shapes)
+        self.shape_head = nn.Linear(head_in, n_shapes) if classifier else None
         self.bin_head = nn.Linear(head_in, n_bins)
         self.delta_head = nn.Linear(head_in, n_bins * 6)
 
     def constructor_args(self) -> dict:
         """The arguments that rebuild this network (stored with its weights)."""
         return {"embedding": self.embedding, "n_shapes": self.n_shapes, "n_bins": self.n_bins,
-                "dim": self.dim, "dropout": self.dropout}
+                "dim": self.dim, "dropout": self.dropout, "classifier": self.classifier}
 
     def embed(self, volume: torch.Tensor) -> torch.Tensor:
         """(B,1,32,32,32) occupancy -> (B, dim) embedding."""
@@ -60,12 +65,12 @@ class EmbeddingNet(nn.Module):
         return emb[:, self.dim // 2:] if self.embedding == "disentangled" else emb
 
     def forward(self, volume: torch.Tensor) -> dict[str, torch.Tensor]:
-        """embedding (B,dim), shape_logits (B,n_shapes), bin_logits (B,N), sixd (B,N,6)."""
+        """embedding (B,dim), shape_logits (B,n_shapes; with the classifier only), bin_logits
+        (B,N), sixd (B,N,6)."""
         emb = self.embed(volume)
         pose = self.pose_vector(emb)
-        return {
-            "embedding": emb,
-            "shape_logits": self.shape_head(self.shape_vector(emb)),
-            "bin_logits": self.bin_head(pose),
-            "sixd": self.delta_head(pose).view(-1, self.n_bins, 6),
-        }
+        out = {"embedding": emb, "bin_logits": self.bin_head(pose),
+               "sixd": self.delta_head(pose).view(-1, self.n_bins, 6)}
+        if self.shape_head is not None:
+            out["shape_logits"] = self.shape_head(self.shape_vector(emb))
+        return out

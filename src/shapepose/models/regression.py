@@ -4,7 +4,9 @@ The backbone's pooled feature is mapped linearly to a predicted embedding (``dim
 Stage I embedding). As in Stage I, the shape classifier and the rotation bin-and-delta head read the
 predicted embedding: for ``disentangled`` the shape head reads the first half and the pose head the
 second; otherwise (``entangled``, ``none``) both read all of it. The variants therefore share one
-architecture and differ only in their embedding target (L1 loss) or its absence (``none``).
+architecture and differ only in their embedding target (L1 loss) or its absence (``none``). A
+network trained with the triplet shape loss has no shape classifier (``classifier = False``): it
+retrieves by the nearest embedding only.
 Translation is not part of the embedding (paper §3.1): its bin-and-delta head reads the feature.
 """
 
@@ -31,6 +33,7 @@ class RegressorSpec:
     n_bins: int
     n_translation_bins: int
     dim: int = 1024
+    classifier: bool = True  # the shape classifier head (cross-entropy); False with a triplet loss
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,7 +92,7 @@ class RegressionNet(nn.Module):
         self.backbone = build_backbone(spec.backbone, pretrained_weights)
         self.to_embedding = nn.Linear(feat, spec.dim)
         half = spec.dim // 2 if spec.embedding == "disentangled" else spec.dim
-        self.shape_head = nn.Linear(half, spec.n_shapes)
+        self.shape_head = nn.Linear(half, spec.n_shapes) if spec.classifier else None
         self.bin_head = nn.Linear(half, spec.n_bins)
         self.delta_head = nn.Linear(half, spec.n_bins * 6)
         self.t_bin_head = nn.Linear(feat, spec.n_translation_bins)
@@ -108,11 +111,13 @@ class RegressionNet(nn.Module):
         emb = self.to_embedding(feature)
         pose = self.pose_vector(emb)
         b = images.shape[0]
-        return {
+        out = {
             "embedding": emb,
-            "shape_logits": self.shape_head(self.shape_vector(emb)),
             "bin_logits": self.bin_head(pose),
             "sixd": self.delta_head(pose).view(b, self.spec.n_bins, 6),
             "t_logits": self.t_bin_head(feature),
             "t_residual": self.t_delta_head(feature).view(b, self.spec.n_translation_bins, 3),
         }
+        if self.shape_head is not None:
+            out["shape_logits"] = self.shape_head(self.shape_vector(emb))
+        return out

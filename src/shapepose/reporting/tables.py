@@ -268,12 +268,13 @@ def read_eval_metrics(path: str | Path, variant: str, row: Variant,
         raise DataError(f"{path}: field 'dataset' is {got_dataset!r} but params.yaml data.name is "
                         f"{dataset!r}; re-run evaluate@{variant}")
     for field in ("pose.mean.med_err_deg", "pose.mean.acc_pi6", "pose.pooled.med_err_deg",
-                  "pose.pooled.acc_pi6", "retrieval.mean.top1", "retrieval.pooled.top1",
-                  "retrieval.by_classifier.mean.top1"):
+                  "pose.pooled.acc_pi6", "retrieval.mean.top1", "retrieval.pooled.top1"):
         _get(data, field, path)
     _get(data, "retrieval.method", path, "a string")
-    if row.embedding != "none":
-        _get(data, "retrieval.by_embedding.mean.top1", path)
+    # A variant without an embedding retrieves by its classifier; one with an embedding by the
+    # nearest embedding, and by its classifier only when it has one (not with the triplet loss).
+    _get(data, "retrieval.by_embedding.mean.top1" if row.embedding != "none"
+         else "retrieval.by_classifier.mean.top1", path)
     known = DATASET_CATEGORIES[got_dataset]
     _check_categories(data, "pose.per_category", path, ("med_err_deg", "acc_pi6"), known)
     _check_categories(data, "retrieval.per_category", path, ("top1",), known)
@@ -414,7 +415,7 @@ def _retrieval_by_category(variants: Sequence[VariantMetrics]) -> Table:
     rows.append(("Pooled", *(Num(r["pooled"]["top1"], 3) for r in retrieval)))
     rows.append(("Mean (embedding)", *(Num(r.get("by_embedding", {}).get("mean", {}).get("top1"), 3)
                                        for r in retrieval)))
-    rows.append(("Mean (classifier)", *(Num(r["by_classifier"]["mean"]["top1"], 3)
+    rows.append(("Mean (classifier)", *(Num(r.get("by_classifier", {}).get("mean", {}).get("top1"), 3)
                                         for r in retrieval)))
     headers, latex = _headers(("Category",), variants)
     return Table("retrieval_comparison",
@@ -443,10 +444,11 @@ def retrieval_comparison(variants: Sequence[VariantMetrics]) -> Table:
         per_cat = retrieval["per_category"]
         values = [per_cat[c]["top1"] if c in per_cat else None for c in CATEGORIES]
         by_embedding = retrieval.get("by_embedding", {}).get("mean", {}).get("top1")
+        by_classifier = retrieval.get("by_classifier", {}).get("mean", {}).get("top1")
         rows.append((*_our_label_cells(v), retrieval["method"],
                      *(Num(x, 2, "higher") for x in values), Num(class_mean(values), 3, "higher"),
                      Num(retrieval["pooled"]["top1"], 3, "higher"), Num(by_embedding, 3, "higher"),
-                     Num(retrieval["by_classifier"]["mean"]["top1"], 3, "higher")))
+                     Num(by_classifier, 3, "higher")))
         groups.append(v.dataset_label)
     headers = ("Method", "Variant", "Dataset", "Retrieved by", *CATEGORY_HEADERS, "Mean", "Pooled",
                "Mean (embedding)", "Mean (classifier)")

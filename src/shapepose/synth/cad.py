@@ -6,6 +6,13 @@ of profiles) in a raw metric frame, then normalised to the PASCAL3D+ model frame
 diagonal 1. Models within a category cycle through sub-types and draw their proportions from a
 generator seeded by (category, index), so the database is the same on every machine and for every
 seed. Parts keep their role name (``body``, ``tyre``, ``window``, ...), which scenes use to paint them.
+
+Large databases (``cad_scale`` > 1 or ``models_per_category``): the proportions a builder draws vary
+by a few percent only, so beyond PASCAL3D+'s count the models of a sub-type would come out nearly
+identical (the same 32³ voxels). Each model past the category's PASCAL3D+ count is therefore also
+stretched along its three axes and tapered with height (:func:`extra_deformation`), by a
+low-discrepancy (Halton) point of its rank within its sub-type, so that the models of a sub-type
+spread evenly over the range instead of clumping; the first PASCAL3D+-count models are unchanged.
 """
 
 from __future__ import annotations
@@ -741,9 +748,50 @@ _BUILDERS: dict[str, Callable[..., None]] = {
 }
 
 
-def model_count(category: str, cad_scale: int = 1) -> int:
-    """Models per category: PASCAL3D+'s count times ``cad_scale``."""
-    return CAD_COUNTS[category] * int(cad_scale)
+EXTRA_STRETCH = (0.67, 1.5)    # per-axis stretch of the models beyond PASCAL3D+'s count (log-uniform)
+EXTRA_TAPER = 0.3              # width change from the bottom to the top, up to +-30%
+_HALTON_BASES = (2, 3, 5, 7)
+
+
+def model_count(category: str, cad_scale: int = 1, models_per_category: int | None = None) -> int:
+    """Models per category: ``models_per_category`` when given, else PASCAL3D+'s count times
+    ``cad_scale``."""
+    return int(models_per_category) if models_per_category is not None else CAD_COUNTS[category] * int(cad_scale)
+
+
+def _radical_inverse(j: int, base: int) -> float:
+    """The ``j``-th element of the van der Corput sequence in ``base`` (one Halton coordinate)."""
+    value, scale = 0.0, 1.0 / base
+    while j:
+        j, digit = divmod(j, base)
+        value += digit * scale
+        scale /= base
+    return value
+
+
+def extra_deformation(category: str, index: int) -> tuple[np.ndarray, float] | None:
+    """The stretch (3,) along x, y, z and the taper of model ``index`` of ``category``, or None for
+    the first ``CAD_COUNTS[category]`` models (PASCAL3D+'s database, unchanged). Point ``j`` of a
+    4-d Halton sequence, ``j`` the model's rank within its sub-type, so that the models of one
+    sub-type are spread over the range."""
+    if index < CAD_COUNTS[category]:
+        return None
+    j = index // len(SUBTYPES[category])
+    u = [_radical_inverse(j, b) for b in _HALTON_BASES]
+    lo, hi = np.log(EXTRA_STRETCH)
+    stretch = np.exp(lo + (hi - lo) * np.array(u[:3]))
+    return stretch, EXTRA_TAPER * (2.0 * u[3] - 1.0)
+
+
+def _deform(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, stretch: np.ndarray,
+            taper: float) -> np.ndarray:
+    """``points`` stretched about the box (lo, hi)'s centre and tapered: x and y scaled by
+    1 + taper * h, h in [-0.5, 0.5] the height within the box."""
+    centre = (lo + hi) / 2
+    height = (points[:, 2] - centre[2]) / max(hi[2] - lo[2], 1e-9)
+    out = (points - centre) * stretch
+    out[:, :2] *= (1.0 + taper * height)[:, None]
+    return out + centre
 
 
 def build_model(category: str, index: int) -> CadModel:
@@ -758,6 +806,12 @@ def build_model(category: str, index: int) -> CadModel:
         _diningtable(parts, rng, kind, index)
     else:
         _BUILDERS[category](parts, rng, kind)
+    deformation = extra_deformation(category, index)
+    if deformation is not None:
+        raw = np.concatenate([p.vertices for p in parts.parts])
+        box = raw.min(axis=0), raw.max(axis=0)
+        parts.parts = [Part(p.name, _deform(p.vertices, *box, *deformation), p.faces) for p in parts.parts]
+        parts.keypoints = {k: _deform(v[None], *box, *deformation)[0] for k, v in parts.keypoints.items()}
     points = np.concatenate([p.vertices for p in parts.parts])
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre, scale = (lo + hi) / 2, 1.0 / np.linalg.norm(hi - lo)
@@ -767,6 +821,8 @@ def build_model(category: str, index: int) -> CadModel:
     return CadModel(category, index, kind, normalised, ordered)
 
 
-def build_database(categories: list[str], cad_scale: int = 1) -> dict[str, list[CadModel]]:
+def build_database(categories: list[str], cad_scale: int = 1,
+                   models_per_category: int | None = None) -> dict[str, list[CadModel]]:
     """Every model of every category in ``categories`` (``model_count`` each)."""
-    return {c: [build_model(c, i) for i in range(model_count(c, cad_scale))] for c in categories}
+    return {c: [build_model(c, i) for i in range(model_count(c, cad_scale, models_per_category))]
+            for c in categories}

@@ -67,6 +67,7 @@ class Settings:
     height: int
     max_objects: int
     cad_scale: int
+    models_per_category: int | None
     out_dir: str
 
 
@@ -105,10 +106,12 @@ _WORKER: dict[tuple, tuple[dict[str, list[CadModel]], render.Renderer]] = {}
 
 
 def _worker_state(settings: Settings) -> tuple[dict[str, list[CadModel]], render.Renderer]:
-    key = (settings.categories, settings.cad_scale, settings.width, settings.height)
+    key = (settings.categories, settings.cad_scale, settings.models_per_category, settings.width,
+           settings.height)
     if key not in _WORKER:
         _WORKER.clear()
-        _WORKER[key] = (build_database(list(settings.categories), settings.cad_scale),
+        _WORKER[key] = (build_database(list(settings.categories), settings.cad_scale,
+                                       settings.models_per_category),
                         render.Renderer(settings.width, settings.height))
     return _WORKER[key]
 
@@ -197,10 +200,10 @@ def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     categories = list(categories)
-    for category, models in build_database(categories, cfg.cad_scale).items():
+    for category, models in build_database(categories, cfg.cad_scale, cfg.models_per_category).items():
         write_cad(out_dir, category, models)
     settings = Settings(tuple(categories), int(seed), cfg.width, cfg.height, cfg.max_objects, cfg.cad_scale,
-                        str(out_dir))
+                        cfg.models_per_category, str(out_dir))
     jobs = plan_shifted_jobs(cfg, categories) if shifted else plan_jobs(cfg, categories, seed)
     start = time.perf_counter()
     images = list(tqdm(_results(jobs, settings, workers), total=len(jobs), desc="synthesize",

@@ -3,8 +3,14 @@ evaluation, and the target embeddings that Stage II regresses.
 
 Every sample is a CAD model (balanced over models) rotated by a rotation drawn uniformly on SO(3);
 the volumes are made on the fly by :class:`shapepose.data.voxels.VolumeRotator`, so training never
-waits for data. Loss = shape cross-entropy + rotation bin BCE (mean or sum over the bins) + rotation
-delta geodesic (the bin and delta targets from :class:`shapepose.geometry.bins.RotationCodec`);
+waits for data. Loss = shape term + rotation bin BCE (mean or sum over the bins) + rotation delta
+geodesic (the bin and delta targets from :class:`shapepose.geometry.bins.RotationCodec`). The shape
+term is the cross-entropy of the shape classifier (``shape_loss="ce"``, the paper) or a triplet
+ranking loss on the shape vector (``"triplet"``, paper §3.1 for large databases): the samples then
+come in pairs, one model under two independent rotations, so that every anchor has its positive in
+the batch, and the negative is the nearest vector of another model in the batch (the hardest, not
+FaceNet's semi-hard: with 32 models per batch a semi-hard negative is often missing, and the nearest
+other model is exactly the one that steals a retrieval);
 AdamW with a constant or one-cycle learning rate (:mod:`shapepose.train.schedule`). The volumes stay
 in the default memory layout: channels-last-3d was measured slower for this trunk on CPU.
 
@@ -34,7 +40,7 @@ from shapepose.errors import DataError
 from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.pose_error import ACC_THRESHOLD_DEG, error_cdf, pose_figures
 from shapepose.geometry.rotations import geodesic_deg, random_rotations
-from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
+from shapepose.losses import batch_triplet_loss, rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
 from shapepose.runtime import autocast
 from shapepose.timing import write_timing
@@ -64,18 +70,24 @@ class EmbeddingSettings:
     weight_decay: float
     dropout: bool
     bce_reduction: str
+    shape_loss: str
+    triplet_margin: float
 
     def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
         payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
         return hashlib.sha256(payload + np.ascontiguousarray(bins, np.float64).tobytes()).hexdigest()[:16]
 
 
-def epoch_samples(n_shapes: int, count: int, seed: int, epoch: int
+def epoch_samples(n_shapes: int, count: int, seed: int, epoch: int, pairs: bool = False
                   ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """Shape ids (balanced: concatenated permutations), uniform rotations and a dropout seed for
-    one epoch, from (seed, epoch) alone."""
+    one epoch, from (seed, epoch) alone. ``pairs``: every id twice in a row (samples 2k and 2k+1
+    are the same model under two independent rotations: the triplet loss's anchor and positive)."""
     rng = np.random.default_rng([seed, epoch])
-    ids = np.concatenate([rng.permutation(n_shapes) for _ in range(-(-count // n_shapes))])[:count]
+    draws = -(-count // 2) if pairs else count
+    ids = np.concatenate([rng.permutation(n_shapes) for _ in range(-(-draws // n_shapes))])[:draws]
+    if pairs:
+        ids = np.repeat(ids, 2)[:count]
     R = random_rotations(count, rng)
     return torch.as_tensor(ids), torch.as_tensor(R, dtype=torch.float32), int(rng.integers(2**62))
 
@@ -143,8 +155,10 @@ def evaluate_embedding(model: EmbeddingNet, rotator: VolumeRotator, codec: Rotat
     shuffled = torch.as_tensor(np.random.default_rng(0).permutation(len(R)))
     chance = geodesic_deg(R.double().numpy(), R[shuffled].double().numpy())
     pose, pose_cross_figures = pose_figures(pose_err), pose_figures(pose_cross)
+    classifier = {"shape_acc_rotated": float((out["shape_logits"].argmax(1) == ids).float().mean())
+                  } if "shape_logits" in out else {}
     metrics = {
-        "shape_acc_rotated": float((out["shape_logits"].argmax(1) == ids).float().mean()),
+        **classifier,
         "shape_retrieval_rotated_top1": float((retrieved == ids).float().mean()),
         "pose_med_err_deg": pose["med_err_deg"],
         "pose_acc_pi6": pose["acc_pi6"],
@@ -191,6 +205,16 @@ def write_pose_independence(errors: dict[str, np.ndarray], embedding: str, path:
                                                             metadata={"Software": None})
 
 
+def shape_term(model: EmbeddingNet, out: dict[str, torch.Tensor], shape_id: torch.Tensor,
+               settings: EmbeddingSettings) -> torch.Tensor:
+    """The shape loss of one batch: cross-entropy of the classifier, or the batch-hard triplet loss
+    on the shape vectors (the batch holds pairs, :func:`epoch_samples`)."""
+    if settings.shape_loss == "triplet":
+        return batch_triplet_loss(model.shape_vector(out["embedding"]), shape_id,
+                                  settings.triplet_margin)
+    return shape_loss(out["shape_logits"], shape_id)
+
+
 def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: np.ndarray,
                     model_dir: str | Path, live_dir: str | Path, device: torch.device,
                     dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
@@ -206,7 +230,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     n_shapes = rotator.n_shapes
     torch.manual_seed(settings.seed)
     model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim,
-                         settings.dropout).to(device)
+                         settings.dropout, classifier=settings.shape_loss == "ce").to(device)
     optimizer = make_optimizer(model, settings.lr, settings.weight_decay)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)
@@ -221,7 +245,8 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     batches = range(0, settings.samples_per_epoch, settings.batch_size)
     total_steps = settings.epochs * len(batches)
     for epoch in range(start, settings.epochs):
-        ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch)
+        ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch,
+                                           pairs=settings.shape_loss == "triplet")
         torch.manual_seed(torch_seed)
         model.train()
         sums = np.zeros(4)
@@ -236,7 +261,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
             labels, deltas = codec.encode(rot)
             with autocast(device, dtype):
                 out = model(volume)
-            losses = (shape_loss(out["shape_logits"], shape_id),
+            losses = (shape_term(model, out, shape_id, settings),
                       rotation_bin_loss(out["bin_logits"], labels, settings.bce_reduction),
                       rotation_delta_loss(out["sixd"], deltas, labels))
             loss = losses[0] + losses[1] + losses[2]
@@ -252,8 +277,9 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
                  **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
         save_checkpoint(checkpoint, model, optimizer, epoch + 1,
                         extra={"fingerprint": fingerprint, "history": log.history})
+        accuracy = metrics.get("shape_acc_rotated")
         print(f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}, shape "
-              f"acc {metrics['shape_acc_rotated']:.3f}, retrieval "
+              f"acc {'-' if accuracy is None else f'{accuracy:.3f}'}, retrieval "
               f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
               f"{metrics['pose_med_err_deg']:.1f} deg")
     if not metrics:  # resumed after the last epoch: evaluate the finished network

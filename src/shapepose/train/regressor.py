@@ -1,7 +1,9 @@
 """Stage II training: the regression network of one variant (paper §3.2).
 
-Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (CE over CAD models)
-+ L_bin_r (BCE, soft labels) + L_delta_r (geodesic over activated bins) + L_bin_t (CE over cubes)
+Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (the shape term: CE
+over CAD models, or with ``regressor.shape_loss = triplet`` for a variant with an embedding the
+triplet ranking loss of the predicted shape vector against the Stage I shape database, hardest
+negative over the whole database; the network then has no classifier) + L_bin_r (BCE, soft labels) + L_delta_r (geodesic over activated bins) + L_bin_t (CE over cubes)
 + L_delta_t (Huber on the residual), each term weighted by ``regressor.loss_weights`` (the paper: all
 1). Box jitter and blur as in the paper; AdamW with a constant or one-cycle learning rate
 (:mod:`shapepose.train.schedule`), the backbone initialised from the shared ``pretrain`` stage when
@@ -16,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -48,15 +51,39 @@ STAGE = "train_regressor"
 LOSS_NAMES = ("embed", "cls", "bin_r", "delta_r", "bin_t", "delta_t")
 
 
+@dataclass
+class ShapeRanking:
+    """What the triplet shape term ranks the predicted shape vector against."""
+
+    database: torch.Tensor   # (M, d) the retrieval slice of the canonical-pose shape database
+    part: slice              # the same slice of the predicted embedding
+    margin: float            # absolute (L2) margin
+
+    @classmethod
+    def from_targets(cls, targets: Targets, relative_margin: float, device: torch.device
+                     ) -> "ShapeRanking":
+        """The ranking over ``targets``' database; the margin is ``relative_margin`` times the
+        median distance from a database vector to its nearest other one, so that one setting
+        serves any embedding scale and database size."""
+        database = torch.from_numpy(targets.shape_db[:, targets.shape_slice]).float()
+        dist = losses.pairwise_distances(database, database).fill_diagonal_(float("inf"))
+        scale = float(dist.min(dim=1).values.median()) if len(database) > 1 else 1.0
+        return cls(database.to(device), targets.shape_slice, relative_margin * scale)
+
+
 def compute_losses(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
-                   use_embedding: bool, bce_reduction: str = "mean") -> dict[str, torch.Tensor]:
-    """The six loss terms (``embed`` is zero for variants without an embedding)."""
+                   use_embedding: bool, bce_reduction: str = "mean",
+                   ranking: ShapeRanking | None = None) -> dict[str, torch.Tensor]:
+    """The six loss terms (``embed`` is zero for variants without an embedding; ``cls`` is the
+    triplet ranking loss when ``ranking`` is given, else the classifier's cross-entropy)."""
     t_ce, t_huber = losses.translation_losses(out["t_logits"], out["t_residual"], batch["t_index"],
                                               batch["t_residual"])
     terms = {
         "embed": (losses.embedding_loss(out["embedding"], batch["target"]) if use_embedding
                   else torch.zeros((), device=out["embedding"].device)),
-        "cls": losses.shape_loss(out["shape_logits"], batch["shape_id"]),
+        "cls": (losses.shape_loss(out["shape_logits"], batch["shape_id"]) if ranking is None
+                else losses.database_triplet_loss(out["embedding"][:, ranking.part], ranking.database,
+                                                  batch["shape_id"], ranking.margin)),
         "bin_r": losses.rotation_bin_loss(out["bin_logits"], batch["labels"], bce_reduction),
         "delta_r": losses.rotation_delta_loss(out["sixd"], batch["deltas"], batch["labels"]),
         "bin_t": t_ce,
@@ -126,8 +153,11 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     translation = TranslationCodec.fit(translation_targets(data.table.iloc[train_rows],
                                                            boxes[train_rows]),
                                        rc.translation_bins).to(device)
+    ranking = (ShapeRanking.from_targets(targets, rc.triplet_margin, device)
+               if targets is not None and rc.shape_loss == "triplet" else None)
     spec = RegressorSpec(backbone=rc.backbone, embedding=row.embedding, n_shapes=data.n_shapes,
-                         n_bins=rotation.n, n_translation_bins=translation.n, dim=dim)
+                         n_bins=rotation.n, n_translation_bins=translation.n, dim=dim,
+                         classifier=ranking is None)
     backbone = load_pretrained_backbone(pretrain_dir, rc.backbone) if cfg.pretrain.epochs else None
     model = RegressionNet(spec, None if backbone is not None else rc.pretrained_weights)
     if backbone is not None:
@@ -161,7 +191,7 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
             batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
             with autocast(device, dtype):
                 out = model(batch["images"])
-            terms = compute_losses(out, batch, targets is not None, cfg.bins.bce_reduction)
+            terms = compute_losses(out, batch, targets is not None, cfg.bins.bce_reduction, ranking)
             loss = total_loss(terms, rc.loss_weights)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -199,7 +229,7 @@ def write_model(out_dir: Path, model: RegressionNet, spec: RegressorSpec, cfg: C
         "retrieval_slice": list(targets.retrieval_slice) if targets is not None else [0, spec.dim],
         "cad_fingerprint": data.cad_fingerprint, "data": cfg.data.name, "profile": cfg.profile,
         "crop_size": cfg.prepare.crop_size, "crop_margin": cfg.prepare.crop_margin,
-        "precision": cfg.device.precision,
+        "precision": cfg.device.precision, "shape_loss": "ce" if spec.classifier else "triplet",
     }
     with atomic_path(out_dir, directory=True) as tmp:
         save_checkpoint(tmp / "model.pt", model, None, cfg.regressor.epochs)

@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup repro test bench params clean-venv
+.PHONY: setup repro test bench params clean-venv readme sweep-large
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -24,6 +24,11 @@ test: setup
 
 bench: setup
 	$(PY) -m benchmarks
+
+# ce against triplet at 79 and 600 CAD models (profile large, full-b32) -> reports/large_cad.md
+# (scripts/large_cad_sweep.py; about 30 minutes on one core; folders under experiments/large_cad/).
+sweep-large: setup
+	$(PY) scripts/large_cad_sweep.py
 
 # Compose conf/ into params.yaml (what `dvc exp run` does with Hydra enabled).
 params: setup

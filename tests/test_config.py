@@ -23,7 +23,7 @@ def test_params_yaml_is_the_composition_of_conf() -> None:
     assert committed == compose_params(conf_dir=ROOT / "conf")
 
 
-@pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])
+@pytest.mark.parametrize("profile", ["smoke", "cpu", "paper", "large"])
 def test_every_profile_composes_and_validates(profile: str) -> None:
     cfg = from_container(compose_params([f"profile={profile}"], conf_dir=ROOT / "conf"))
     validate(cfg)

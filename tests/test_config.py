@@ -170,3 +170,26 @@ def test_stage_i_scripts_reject_a_bad_embedding(argv: list[str]) -> None:
     with pytest.raises(ConfigError, match="usage: s.py EMBEDDING"):
         embedding_from_argv(argv, "s.py")
     assert embedding_from_argv(["s.py", "disentangled"], "s.py") == "disentangled"
+
+
+@pytest.mark.parametrize("section, key, value, expected", [
+    ("embedding", "shape_loss", "arcface", "one of ('ce', 'triplet')"),
+    ("regressor", "shape_loss", "contrastive", "one of ('ce', 'triplet')"),
+    ("regressor", "triplet_margin", 0.0, "> 0"),
+    ("retrieval", "index", "annoy", "one of ('exact', 'flat', 'ivf', 'hnsw', 'auto')"),
+    ("synth", "models_per_category", 0, "null (PASCAL3D+'s counts times synth.cad_scale) or >= 1"),
+])
+def test_large_database_keys_reject_unknown_values_in_one_line(tmp_path: Path, section: str, key: str,
+                                                               value: Any, expected: str) -> None:
+    msg = _bad(tmp_path, lambda r: r[section].update({key: value}))
+    assert f"'{section}.{key}' must be {expected}" in msg and "\n" not in msg
+
+
+def test_triplet_stage_i_needs_even_batches_and_models_per_category_needs_no_scale(tmp_path: Path) -> None:
+    def odd_batch(r):
+        r["embedding"].update(shape_loss="triplet", batch_size=33)
+    assert "'embedding.batch_size' must be even" in _bad(tmp_path, odd_batch)
+
+    def both(r):
+        r["synth"].update(models_per_category=50, cad_scale=2)
+    assert "'synth.cad_scale' must be 1 when synth.models_per_category is set" in _bad(tmp_path, both)

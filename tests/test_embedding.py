@@ -20,6 +20,7 @@ from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
 from shapepose.models.embedding import EmbeddingNet
+from shapepose.train.embedding import epoch_samples
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,6 +46,22 @@ def test_output_shapes_and_split(embedding: str, head_in: int) -> None:
         assert not torch.equal(net.bin_head(net.pose_vector(changed)), out["bin_logits"])
     else:
         assert torch.equal(net.shape_vector(emb), emb) and torch.equal(net.pose_vector(emb), emb)
+
+
+def test_without_classifier_the_network_has_no_shape_logits() -> None:
+    net = EmbeddingNet("disentangled", n_shapes=5, n_bins=8, dim=64, classifier=False).eval()
+    out = net((torch.rand(2, 1, 32, 32, 32) > 0.8).float())
+    assert "shape_logits" not in out and net.shape_head is None
+    assert EmbeddingNet(**net.constructor_args()).shape_head is None
+
+
+def test_triplet_epochs_hold_pairs_of_one_model_under_two_rotations() -> None:
+    ids, R, _ = epoch_samples(n_shapes=7, count=64, seed=0, epoch=3, pairs=True)
+    assert torch.equal(ids[0::2], ids[1::2])
+    assert not torch.allclose(R[0::2], R[1::2])
+    assert sorted(ids[0::2][:7].tolist()) == list(range(7))       # still balanced over models
+    plain, _, _ = epoch_samples(n_shapes=7, count=64, seed=0, epoch=3)
+    assert not torch.equal(plain[0::2], plain[1::2])
 
 
 def test_trunk_is_voxnet_sized() -> None:

@@ -1,4 +1,5 @@
-"""Losses: zero for perfect predictions, positive otherwise, finite gradients, fp32 under autocast."""
+"""Losses: zero for perfect predictions, positive otherwise, finite gradients, fp32 under autocast;
+the triplet losses' hard-negative mining."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ import torch.nn.functional as F
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
-from shapepose.losses import (HUBER_DELTA, embedding_loss, rotation_bin_loss, rotation_delta_loss,
-                              shape_loss, translation_losses)
+from shapepose.losses import (HUBER_DELTA, batch_triplet_loss, database_triplet_loss, embedding_loss,
+                              hardest_negatives, pairwise_distances, rotation_bin_loss,
+                              rotation_delta_loss, shape_loss, translation_losses)
 
 
 def _rotation_targets(n: int, batch: int = 16) -> tuple[torch.Tensor, torch.Tensor]:
@@ -114,3 +116,57 @@ def test_losses_are_fp32_under_bf16_autocast() -> None:
     assert all(x.dtype == torch.float32 for x in got)
     assert torch.allclose(got[0], reference[0], atol=1e-2)
     assert torch.equal(got[1], reference[1])  # fp32 inputs: bit-identical to outside autocast
+
+
+def test_hardest_negative_is_the_closest_vector_of_another_model() -> None:
+    queries = torch.tensor([[0.0, 0.0], [10.0, 0.0]])
+    candidates = torch.tensor([[0.1, 0.0], [1.0, 0.0], [3.0, 0.0], [9.0, 0.0]])
+    dist = pairwise_distances(queries, candidates)
+    # query 0 is model 0: its own candidate (0.1 away) is skipped, the next other model is row 1
+    picked = hardest_negatives(dist, torch.tensor([0, 2]), torch.tensor([0, 1, 2, 3]))
+    assert picked.tolist() == [1, 3]
+
+
+def _pairs(offset: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two models, two samples each: the samples of a model 0.1 apart, the models ``offset`` apart."""
+    vectors = torch.tensor([[0.0, 0.0], [0.1, 0.0], [offset, 0.0], [offset + 0.1, 0.0]])
+    return vectors, torch.tensor([0, 0, 1, 1])
+
+
+def test_batch_triplet_loss_is_zero_when_positives_win_by_the_margin() -> None:
+    vectors, ids = _pairs(2.0)      # positive 0.1, nearest negative >= 1.9: margin 1 is met
+    assert float(batch_triplet_loss(vectors, ids, margin=1.0)) == 0.0
+    vectors, ids = _pairs(0.5)      # nearest negative 0.4 (anchor 1 -> sample 2): violated
+    loss = batch_triplet_loss(vectors.requires_grad_(True), ids, margin=1.0)
+    # per anchor: 0.1 - d(a, nearest other) + 1 with d = 0.5, 0.4, 0.4, 0.5
+    assert float(loss.detach()) == pytest.approx(np.mean([0.6, 0.7, 0.7, 0.6]), abs=1e-5)
+    loss.backward()
+    assert torch.isfinite(vectors.grad).all() and vectors.grad.abs().sum() > 0
+
+
+def test_batch_triplet_loss_uses_the_farthest_positive_and_skips_anchors_without_one() -> None:
+    vectors = torch.tensor([[0.0, 0.0], [0.2, 0.0], [0.5, 0.0], [5.0, 0.0]])
+    ids = torch.tensor([0, 0, 0, 1])          # model 1 has no positive: not an anchor
+    # anchor 0: farthest positive 0.5, negative 5.0 -> 0; anchor 2: positive 0.5, negative 4.5 -> 0
+    assert float(batch_triplet_loss(vectors, ids, margin=1.0)) == 0.0
+    assert float(batch_triplet_loss(vectors, ids, margin=4.8)) == pytest.approx((0.3 + 0.8 + 0.3) / 3, abs=1e-5)
+    assert float(batch_triplet_loss(vectors, torch.tensor([0, 1, 2, 3]), margin=1.0)) == 0.0
+
+
+def test_database_triplet_loss_ranks_the_prediction_against_every_other_model() -> None:
+    database = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 5.0]])
+    near_own = torch.tensor([[0.05, 0.0]])
+    assert float(database_triplet_loss(near_own, database, torch.tensor([0]), margin=0.5)) == 0.0
+    between = torch.tensor([[0.6, 0.0]], requires_grad=True)    # closer to model 1 than to its own
+    loss = database_triplet_loss(between, database, torch.tensor([0]), margin=0.5)
+    assert float(loss.detach()) == pytest.approx(0.6 - 0.4 + 0.5, abs=1e-5)
+    loss.backward()
+    assert between.grad[0, 0] > 0    # a descent step (minus the gradient) moves it towards model 0
+
+
+def test_triplet_losses_stay_fp32_under_autocast() -> None:
+    vectors, ids = _pairs(0.5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss = batch_triplet_loss(vectors.bfloat16(), ids, margin=1.0)
+        ranked = database_triplet_loss(vectors[:2].bfloat16(), vectors.bfloat16(), torch.tensor([0, 1]), 1.0)
+    assert loss.dtype == torch.float32 and ranked.dtype == torch.float32

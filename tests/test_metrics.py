@@ -55,6 +55,14 @@ def test_class_mean_differs_from_pooled() -> None:
     assert m["retrieval"]["by_classifier"]["pooled"]["top1"] == pytest.approx(1.0)
 
 
+def test_without_a_classifier_there_is_no_classifier_retrieval() -> None:
+    df = _table()
+    df["pred_shape_id_classifier"] = -1
+    m = evaluate_predictions(df, ["bus", "car"])
+    assert "by_classifier" not in m["retrieval"] and "by_embedding" in m["retrieval"]
+    assert m["retrieval"]["mean"]["top1"] == pytest.approx(0.5)
+
+
 def test_subsets() -> None:
     df = _table()
     masks = subset_masks(df)

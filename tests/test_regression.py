@@ -11,6 +11,7 @@ import torch
 
 from shapepose.config import LossWeights
 from shapepose.data.augment import cut_crops, jitter_boxes, object_boxes, translation_targets
+from shapepose.data.targets import Targets
 from shapepose.decoding import Decoder, decode
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.camera import translation_to_camera
@@ -18,7 +19,7 @@ from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.train.regressor import total_loss
+from shapepose.train.regressor import ShapeRanking, total_loss
 
 
 def _table() -> pd.DataFrame:
@@ -113,6 +114,30 @@ def test_decoding_perfect_outputs_recovers_pose_and_shape() -> None:
     assert torch.allclose(pred["rotation"], R, atol=1e-4)
     assert torch.allclose(pred["translation"], t, atol=1e-5)
     assert torch.equal(pred["shape"], shapes)
+
+
+def test_a_network_without_classifier_retrieves_by_the_nearest_embedding_only() -> None:
+    spec = RegressorSpec("resnet10", "disentangled", n_shapes=6, n_bins=8, n_translation_bins=27,
+                         dim=16, classifier=False)
+    net = RegressionNet(spec).eval()
+    out = net(torch.randn(2, 3, 32, 32))
+    assert "shape_logits" not in out and net.shape_head is None
+    db = torch.randn(6, 16)
+    out["embedding"] = torch.cat([db[[4, 1], :8], torch.randn(2, 8)], dim=1)
+    codec, tcodec = RotationCodec(rotation_bins(8)), TranslationCodec([0.0] * 3, [1.0] * 3, 3)
+    pred = decode(out, Decoder(codec, tcodec, db, (0, 8), index="flat"))
+    assert "classifier_top" not in pred and pred["shape"].tolist() == [4, 1]
+    with pytest.raises(ValueError, match="nothing to retrieve"):
+        decode(out, Decoder(codec, tcodec, None, (0, 16)))
+
+
+def test_triplet_margin_is_relative_to_the_database_spacing() -> None:
+    db = np.array([[0.0, 0.0, 9.0], [2.0, 0.0, 9.0], [0.0, 4.0, 9.0]], np.float32)
+    targets = Targets("disentangled", np.zeros((1, 3), np.float32), db, (0, 2))
+    ranking = ShapeRanking.from_targets(targets, 0.5, torch.device("cpu"))
+    # nearest-neighbour distances of the retrieval slice (first two entries): 2, 2, 4 -> median 2
+    assert ranking.margin == pytest.approx(1.0) and ranking.database.shape == (3, 2)
+    assert ranking.part == slice(0, 2)
 
 
 def test_loss_weights_scale_their_own_terms() -> None:

@@ -14,7 +14,7 @@ import trimesh
 from shapepose.categories import CAD_COUNTS, CATEGORIES
 from shapepose.config import SynthConfig
 from shapepose.data.pascal3d import load_instances
-from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, model_count
+from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, extra_deformation, model_count
 from shapepose.synth.backgrounds import (DEFAULT_KINDS, HELD_OUT_KINDS, RANDOMIZED_KINDS, background,
                                          photos)
 from shapepose.synth.generate import generate_dataset, plan_jobs, plan_shifted_jobs
@@ -276,3 +276,27 @@ def test_official_reader_reads_the_generation(tiny) -> None:
     assert (table.split == "test").sum() == sum(1 for img, _ in posed if img["split"] == "test")
     assert ((table.x2 > table.x1) & (table.y2 > table.y1)).all()
     assert table.x1.min() >= 0 and table.x2.max() <= TINY.width and table.y2.max() <= TINY.height
+
+
+def test_models_beyond_pascal3d_counts_are_deformed_apart_and_the_first_ones_unchanged() -> None:
+    """50 models per category must be 50 shapes: the extra models of a sub-type are stretched and
+    tapered apart, so that no two of them voxelize alike (without it they shared their voxels)."""
+    from shapepose.data.voxels import voxelize_mesh
+
+    assert extra_deformation("tvmonitor", CAD_COUNTS["tvmonitor"] - 1) is None
+    assert extra_deformation("tvmonitor", CAD_COUNTS["tvmonitor"]) is not None
+    assert model_count("car", 3, models_per_category=50) == 50
+    grids = np.stack([voxelize_mesh(build_model("tvmonitor", i).mesh(), 32).ravel() for i in range(10)])
+    inter = (grids[:, None] & grids[None]).sum(-1)
+    iou = inter / (grids[:, None] | grids[None]).sum(-1)
+    np.fill_diagonal(iou, 0.0)
+    assert iou.max() < 0.95
+
+
+def test_cad_files_beyond_99_are_read_in_numeric_order(tmp_path: Path) -> None:
+    from shapepose.data.meshes import numbered_off_files
+
+    for i in range(1, 102):
+        (tmp_path / f"{i:02d}.off").write_text("")
+    names = [p.name for p in numbered_off_files(tmp_path)]
+    assert names[98:] == ["99.off", "100.off", "101.off"] and len(names) == 101

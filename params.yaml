@@ -24,6 +24,7 @@ embedding:
   dropout: false
   shape_loss: ce
   triplet_margin: 1.0
+  database_rotations: 0
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64

@@ -17,13 +17,12 @@ Run: ``python benchmarks/bench_retrieval.py [--size 100000] [--threads 2] [--dat
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
 import torch
 
-from shapepose.retrieval_index import INDEX_KINDS, build_index, nearest_shapes
+from shapepose.retrieval_index import INDEX_KINDS, ShapeIndex, build_index, nearest_shapes
 
 
 def make_data(size: int, dim: int, queries: int, kind: str, seed: int = 0
@@ -39,7 +38,7 @@ def make_data(size: int, dim: int, queries: int, kind: str, seed: int = 0
     return torch.tensor(db, dtype=torch.float32), torch.tensor(q, dtype=torch.float32)
 
 
-def search_all(index, queries: torch.Tensor, batch: int) -> tuple[float, torch.Tensor]:
+def search_all(index: ShapeIndex, queries: torch.Tensor, batch: int) -> tuple[float, torch.Tensor]:
     """Milliseconds per query (best of 2, after a warm-up batch) and the top-5 indices."""
     nearest_shapes(queries[:batch], index, 5)
     best, found = float("inf"), None
@@ -62,7 +61,6 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="*", default=[1_000, 5_000, 20_000, 50_000],
                         help="database sizes of the brute-force scan (empty: skip it)")
     args = parser.parse_args()
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", str(args.threads))
     torch.set_num_threads(args.threads)      # build_index gives faiss as many threads as torch
     db, queries = make_data(args.size, args.dim, args.queries, args.data)
     print(f"{args.size} x {args.dim}-d vectors ({args.data}), {args.queries} queries in batches of "

@@ -150,7 +150,7 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
     for embedding in ("disentangled", "entangled"):
         state = torch.load(root / f"models/embedding/{embedding}/model.pt", weights_only=True)
         assert state["extra"]["constructor"] == {"embedding": embedding, "n_shapes": 4, "n_bins": 8,
-                                                 "dim": 64, "dropout": False}
+                                                 "dim": 64, "dropout": False, "classifier": True}
         assert not (root / f"checkpoints/train_embedding/{embedding}.pt").exists()  # removed
         assert (root / f"reports/figures/pose_independence_{embedding}.png").is_file()
         assert (root / f"metrics/train/embedding/{embedding}/metrics.json").is_file()

@@ -153,6 +153,17 @@ def test_batch_triplet_loss_uses_the_farthest_positive_and_skips_anchors_without
     assert float(batch_triplet_loss(vectors, torch.tensor([0, 1, 2, 3]), margin=1.0)) == 0.0
 
 
+def test_batch_triplet_loss_takes_the_nearest_negative_in_the_batch() -> None:
+    # models 0 and 2 lie 0.5 apart, model 1 far away: every violation comes from the nearest model
+    vectors = torch.tensor([[0.0], [0.1], [3.0], [3.1], [0.6], [0.7]])
+    ids = torch.tensor([0, 0, 1, 1, 2, 2])
+    # anchors 0, 1 (model 0) and 4, 5 (model 2): 0.1 - 0.6, 0.5, 0.5, 0.6 + 1; model 1's anchors: 0
+    expected = (0.5 + 0.6 + 0.6 + 0.5) / 6
+    assert float(batch_triplet_loss(vectors, ids, margin=1.0)) == pytest.approx(expected, abs=1e-5)
+    far = batch_triplet_loss(vectors[:4], ids[:4], margin=1.0)    # without model 2: satisfied
+    assert float(far) == 0.0
+
+
 def test_database_triplet_loss_ranks_the_prediction_against_every_other_model() -> None:
     database = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 5.0]])
     near_own = torch.tensor([[0.05, 0.0]])

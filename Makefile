@@ -26,7 +26,8 @@ bench: setup
 	$(PY) -m benchmarks
 
 # ce against triplet at 79 and 600 CAD models (profile large, full-b32) -> reports/large_cad.md
-# (scripts/large_cad_sweep.py; about 30 minutes on one core; folders under experiments/large_cad/).
+# (scripts/large_cad_sweep.py; about 45 minutes on this 2-core machine under load, README's
+# "Large CAD databases"; folders under experiments/large_cad/).
 sweep-large: setup
 	$(PY) scripts/large_cad_sweep.py
 

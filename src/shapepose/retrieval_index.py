@@ -6,13 +6,15 @@ through faiss (``IndexFlatL2``); ``ivf`` (``IndexIVFFlat``: k-means cells, ``npr
 and ``hnsw`` (``IndexHNSWFlat``: a navigable small-world graph) are faiss's approximate indices for
 large databases. ``auto`` is ``exact`` up to ``AUTO_EXACT_MAX`` vectors and ``hnsw`` above.
 
-Why those sizes (``benchmarks/bench_retrieval.py``, 512-d, batches of 64, one thread on this
-machine): brute force costs about 1.2 ms per query at 20k vectors and 5 ms at 100k, linear in the
-database size; faiss's flat search was slower than torch's at every size measured, so ``auto`` never
-picks it; HNSW answers a query in about 0.2 ms at 100k with recall@1 >= 0.99 but takes seconds to
-build (25 s at 100k), which a single evaluation of ~1,400 queries repays only for large databases.
-Approximate indices are built once per :class:`ShapeIndex`; with several threads faiss may build
-a slightly different HNSW graph from run to run (exact and flat search are deterministic).
+Why those sizes (``python benchmarks/bench_retrieval.py``: 100k 512-d clustered vectors, 1,024
+queries in batches of 64, two threads on this 2-core machine while other work loaded it): brute
+force costs 0.05 ms per query at 1k vectors, 0.31 ms at 5k, 1.2 ms at 20k, 3.7 ms at 50k and 9.6 ms
+at 100k, linear in the database size, so it meets the 1 ms/query target up to about 16k vectors: ``AUTO_EXACT_MAX`` is
+15,000. At 100k, faiss's flat search took 6.6 ms (the same Top-1 as brute force), IVF 2.5 ms
+(recall@1 1.000, but 63 s to train and build) and HNSW 0.31 ms (recall@1 0.999, 42 s to build), so
+``auto`` picks HNSW above the threshold. Approximate indices are built once per
+:class:`ShapeIndex`; with several threads faiss may build a slightly different HNSW graph from run
+to run (exact and flat search are deterministic).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import torch
 
 INDEX_KINDS = ("exact", "flat", "ivf", "hnsw", "auto")   # config.py validates retrieval.index against it
 TOP_K = 5
-AUTO_EXACT_MAX = 20_000       # auto: exact search up to this many vectors, hnsw above
+AUTO_EXACT_MAX = 15_000       # auto: exact search up to this many vectors, hnsw above
 HNSW_NEIGHBOURS = 32          # graph degree M
 HNSW_EF_CONSTRUCTION = 40
 HNSW_EF_SEARCH = 64           # recall@1 >= 0.99 at 100k vectors (bench_retrieval.py)

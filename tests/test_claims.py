@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapepose.reporting.claims import CLAIMS, claims_table, verdict
+from shapepose.reporting.claims import CLAIMS, claims_table, figure, verdict
 
 
 def test_a_clear_gain_holds_a_clear_loss_fails_and_noise_ties() -> None:
@@ -32,3 +32,9 @@ def test_claims_table_rows_follow_the_variants_swept() -> None:
     assert "32 bins beat 1 bin" in lines[2] and lines[2].endswith("**holds** |")
     assert {c[1] for c in CLAIMS} | {c[2] for c in CLAIMS} == {
         "noemb-b32", "noemb-b1", "noemb-b576", "full-b32", "entangled-b32"}
+
+
+def test_a_figure_without_a_classifier_is_nan() -> None:
+    metrics = {"retrieval": {"mean": {"top1": 0.2}}}             # a triplet network: no classifier
+    assert figure(metrics, ("retrieval", "mean", "top1")) == 0.2
+    assert np.isnan(figure(metrics, ("retrieval", "by_classifier", "mean", "top1")))

@@ -237,6 +237,7 @@ stages:
         - src/shapepose/geometry
         - src/shapepose/losses.py
         - src/shapepose/models/regression.py
+        - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - src/shapepose/train/batches.py
         - src/shapepose/train/epoch_log.py
@@ -286,6 +287,7 @@ stages:
         - src/shapepose/evaluation
         - src/shapepose/geometry
         - src/shapepose/models/regression.py
+        - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - models/regressor/${key}
         - data/prepared/instances.parquet
@@ -297,6 +299,7 @@ stages:
         - data.categories
         - data.name
         - regressor.batch_size
+        - retrieval
         - device
       outs:
         - data/eval/${key}

@@ -22,6 +22,8 @@ embedding:
   schedule: onecycle
   weight_decay: 0.0
   dropout: false
+  shape_loss: ce
+  triplet_margin: 1.0
   database_rotations: 32
   epochs: 10
   samples_per_epoch: 5000
@@ -64,6 +66,8 @@ regressor:
   pretrained_weights: null
   schedule: onecycle
   weight_decay: 0.05
+  shape_loss: ce
+  triplet_margin: 0.5
   loss_weights:
     embed: 10.0
     cls: 1.0
@@ -75,6 +79,8 @@ regressor:
   image_size: 64
   epochs: 2
   batch_size: 64
+retrieval:
+  index: auto
 report:
   qualitative_variant: full-b32
 data:
@@ -105,6 +111,7 @@ synth:
   height: 240
   max_objects: 3
   cad_scale: 1
+  models_per_category: null
   train_look: randomized
   shifted_images: 600
 prepare:

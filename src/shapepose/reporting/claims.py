@@ -27,8 +27,10 @@ CLAIMS: tuple[tuple[str, str, str, tuple[int, ...]], ...] = (
 
 
 def figure(metrics: Mapping, path: Sequence[str]) -> float:
-    """The value at ``path`` in a metrics dict."""
+    """The value at ``path`` in a metrics dict (NaN where it is absent: no classifier)."""
     for key in path:
+        if key not in metrics:
+            return float("nan")
         metrics = metrics[key]
     return float(metrics)
 

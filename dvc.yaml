@@ -107,6 +107,7 @@ stages:
         - src/shapepose/checkpoint.py
         - src/shapepose/config.py
         - src/shapepose/data/voxels.py
+        - src/shapepose/distributed.py
         - src/shapepose/geometry/bins.py
         - src/shapepose/geometry/pose_error.py
         - src/shapepose/geometry/rotations.py
@@ -151,6 +152,7 @@ stages:
         - src/shapepose/data/matfile.py
         - src/shapepose/data/targets.py
         - src/shapepose/data/voxels.py
+        - src/shapepose/distributed.py
         - src/shapepose/geometry/bins.py
         - src/shapepose/geometry/pose_error.py
         - src/shapepose/geometry/rotations.py
@@ -167,7 +169,7 @@ stages:
       params:
         - seed
         - embedding.database_rotations
-        - device
+        - device.workers
       outs:
         - data/targets/${item}
 
@@ -186,6 +188,7 @@ stages:
       - src/shapepose/data/meshes.py
       - src/shapepose/data/prepared.py
       - src/shapepose/data/targets.py
+      - src/shapepose/distributed.py
       - src/shapepose/geometry/bins.py
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/rotations.py
@@ -234,6 +237,7 @@ stages:
         - src/shapepose/data/prepared.py
         - src/shapepose/data/targets.py
         - src/shapepose/decoding.py
+        - src/shapepose/distributed.py
         - src/shapepose/geometry
         - src/shapepose/losses.py
         - src/shapepose/models/regression.py
@@ -297,7 +301,8 @@ stages:
         - data.categories
         - data.name
         - regressor.batch_size
-        - device
+        - device.precision
+        - device.workers
       outs:
         - data/eval/${key}
       metrics:

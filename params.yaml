@@ -1,4 +1,8 @@
 seed: 0
+device:
+  nproc: 1
+  precision: bf16
+  workers: 2
 bins:
   sizes:
   - 1
@@ -95,9 +99,6 @@ data:
   - tvmonitor
   novel_categories: []
 profile: cpu
-device:
-  precision: bf16
-  workers: 2
 synth:
   train_images: 2400
   test_images: 900

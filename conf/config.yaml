@@ -7,6 +7,11 @@ defaults:
 
 seed: 0
 
+# Training processes per training stage (DDP through torchrun, one per GPU; gloo on CPU): the
+# profile sets precision and workers (CPU threads, shared by the processes).
+device:
+  nproc: 1
+
 # SO(3) bin sets to generate (one `rotation_bins@N` stage each); every `bins` below must be listed.
 bins:
   sizes: [1, 8, 32, 72, 576]

@@ -1,6 +1,7 @@
-"""Imports only run downward: plumbing, then geometry and data, then the networks and what both
-training and evaluation share (decoding, checkpoints, runtime), then training and evaluation side by
-side, then reporting and the command line. Within a level a module imports only from its own package.
+"""Imports only run downward: plumbing (the runtime among it: device, threads, the GPU pool), then
+geometry and data, then the networks and what both training and evaluation share (decoding,
+checkpoints, data-parallel processes), then training and evaluation side by side, then reporting and
+the command line. Within a level a module imports only from its own package.
 """
 
 from __future__ import annotations
@@ -11,10 +12,11 @@ from import_graph import imported_modules, module_name, project_modules
 
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories"),
-    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.geometry"),
+    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.runtime",
+     "shapepose.geometry"),
     ("shapepose.data",),
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
-     "shapepose.checkpoint", "shapepose.runtime"),
+     "shapepose.checkpoint", "shapepose.distributed"),
     ("shapepose.train", "shapepose.evaluation"),
     ("shapepose.reporting", "shapepose.cli"),
 )

@@ -23,6 +23,7 @@ from shapepose.data.pascal3d import load_cad_models, load_instances_with_report
 from shapepose.data.prepared import load_prepared, write_split
 from shapepose.data.voxels import VolumeRotator
 from shapepose.decoding import decode
+from shapepose.distributed import data_parallel
 from shapepose.evaluation.inference import load_regressor
 from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.rotations import geodesic_deg, random_rotations
@@ -45,7 +46,7 @@ def _config(overrides: dict) -> object:
     params["synth"].update(train_images=130, test_images=8, width=128, height=96, shifted_images=0)
     params["variants"] = {"noemb-b32": {"embedding": "none", "bins": 32}}
     params["report"] = {"qualitative_variant": "noemb-b32"}
-    params["device"] = {"precision": "bf16", "workers": 1}
+    params["device"] = {"precision": "bf16", "workers": 1, "nproc": 1}
     for section, values in overrides.items():
         params[section].update(values)
     return from_container(params)
@@ -68,9 +69,10 @@ def overfitted(tmp_path_factory: pytest.TempPathFactory) -> dict:
                 prepared / "instances.parquet", prepared / "crops.npy")
     write_cad_models(load_cad_models(root, CATEGORIES), prepared / "cad")
     write_bins(work / "bins", rotation_bins(32, "hopf"))
-    pretrain_backbone(cfg, prepared, work / "pretrain", work / "live_pretrain")   # 0 epochs: a marker
+    ranks = data_parallel(cfg.device.nproc, cfg.device.workers)
+    pretrain_backbone(cfg, prepared, work / "pretrain", work / "live_pretrain", ranks)  # 0 epochs: a marker
     train_regressor(cfg, "noemb-b32", prepared, work / "bins", work / "targets", work / "pretrain",
-                    work / "model", work / "live")
+                    work / "model", work / "live", ranks)
     return {"cfg": cfg, "prepared": prepared, "model": work / "model"}
 
 

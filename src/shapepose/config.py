@@ -41,6 +41,7 @@ class DataConfig:
 class DeviceConfig:
     precision: str = MISSING
     workers: int = MISSING
+    nproc: int = MISSING
 
 
 @dataclass
@@ -183,6 +184,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
            cfg.device.precision)
     _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)
+    _check(cfg.device.nproc >= 1, "device.nproc", ">= 1 (training processes, one per GPU)",
+           cfg.device.nproc)
     for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
         value = getattr(cfg.synth, name)
         _check(value >= 1, f"synth.{name}", ">= 1", value)

@@ -1,25 +1,114 @@
-"""Device, precision and seeding: one code path for CPU and CUDA.
+"""Device, precision, seeding and threads: one code path for CPU and CUDA; the project's GPU pool.
 
 bf16 autocast is used on CPUs that support it (AMX makes it about 2x faster here) and on CUDA;
 ``precision = auto`` picks bf16 on CUDA with bf16 support and on CPU, fp32 otherwise.
+
+GPU pool. Experiments run side by side (``dvc queue start -j N``) are separate processes that DVC
+tells nothing about GPUs: it gives each queue worker a serial number only in the worker's own
+command line, and sets no variable per worker. What it does set for every stage command is
+``DVC_ROOT``, and for a queued experiment (which runs in a copy under ``.dvc/tmp/exps/``) it points
+at the parent repository (``dvc/repo/experiments/queue/base.py``). So a process that wants GPUs
+claims free ones from a pool of lock files under ``$DVC_ROOT/.dvc/tmp/gpus/``, shared by all the
+workers of a repository: one ``flock`` per GPU, held until the process exits (the kernel releases
+it however the process ends, SIGKILL included).
 """
 
 from __future__ import annotations
 
-import contextlib
+import fcntl
+import functools
 import os
 import random
+import sys
+import time
+from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
+from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
 
+GPU_POOL = Path(".dvc/tmp/gpus")
+POLL_S = 5.0
+_HELD: list[IO[str]] = []    # the lock files of the GPUs this process claimed, open until it exits
+
+
+def gpu_pool_dir() -> Path | None:
+    """The GPU pool of this project: ``$DVC_ROOT/.dvc/tmp/gpus`` (the current folder when DVC_ROOT
+    is unset, as in a stage script run by hand); None outside a DVC project."""
+    root = Path(os.environ.get("DVC_ROOT", "."))
+    return root / GPU_POOL if (root / ".dvc").is_dir() else None
+
+
+def visible_gpus() -> list[str]:
+    """This process's CUDA devices, named as ``CUDA_VISIBLE_DEVICES`` names them (their indices when
+    it is unset). Counted through NVML, which leaves CUDA uninitialised."""
+    count = torch.cuda.device_count()
+    listed = os.environ.get("CUDA_VISIBLE_DEVICES")
+    names = [name.strip() for name in listed.split(",")] if listed else [str(k) for k in range(count)]
+    return names[:count]
+
+
+def claim_gpus(count: int, names: Sequence[str], pool: Path | None,
+               poll_s: float = POLL_S) -> list[int]:
+    """Positions in ``names`` (:func:`visible_gpus`) of ``count`` GPUs that no other process of the
+    project holds, claimed until this process exits; waits while fewer are free. Without a pool
+    (outside a DVC project) the first ``count``."""
+    if count > len(names):
+        raise ValueError(f"{count} GPUs wanted, {len(names)} visible ({', '.join(names) or 'none'})")
+    if pool is None:
+        return list(range(count))
+    pool.mkdir(parents=True, exist_ok=True)
+    waiting = False
+    while True:
+        taken: list[tuple[int, IO[str]]] = []
+        for position, name in enumerate(names):
+            lock = open(pool / f"gpu-{name}.lock", "a+")
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                lock.close()
+                continue
+            taken.append((position, lock))
+            if len(taken) == count:
+                break
+        if len(taken) == count:
+            for _, lock in taken:
+                lock.truncate(0)
+                lock.write(f"pid {os.getpid()}: {os.environ.get('DVC_STAGE', ' '.join(sys.argv))}\n")
+                lock.flush()
+            _HELD.extend(lock for _, lock in taken)
+            return [position for position, _ in taken]
+        for _, lock in taken:
+            lock.close()
+        if not waiting:
+            print(f"waiting for {count} free GPU(s) of {len(names)}; the holders are named in {pool}/",
+                  flush=True)
+            waiting = True
+        time.sleep(poll_s)
+
+
+@functools.cache
+def _own_gpu() -> int:
+    """The GPU of this process: GPU ``LOCAL_RANK`` for a torchrun worker (its launcher made the
+    claimed GPUs visible), else one claimed from the pool; claimed once per process."""
+    if "LOCAL_RANK" in os.environ:
+        return int(os.environ["LOCAL_RANK"])
+    return claim_gpus(1, visible_gpus(), gpu_pool_dir())[0]
+
 
 def select_device() -> torch.device:
-    """CUDA when present, else CPU (``SHAPEPOSE_DEVICE`` overrides, e.g. ``cpu``)."""
+    """CUDA when present, else CPU (``SHAPEPOSE_DEVICE`` overrides, e.g. ``cpu``). On CUDA, the GPU
+    of :func:`_own_gpu`, so that the stages of experiments run side by side use different GPUs."""
     forced = os.environ.get("SHAPEPOSE_DEVICE")
     if forced:
         return torch.device(forced)
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        return torch.device("cpu")
+    index = _own_gpu()
+    torch.cuda.set_device(index)
+    return torch.device("cuda", index)
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -45,9 +134,8 @@ def resolve_dtype(precision: str, device: torch.device) -> torch.dtype | None:
     return torch.bfloat16
 
 
-def autocast(device: torch.device, dtype: torch.dtype | None) -> contextlib.AbstractContextManager:
+def autocast(device: torch.device, dtype: torch.dtype | None) -> AbstractContextManager:
     """Autocast context for ``dtype`` on ``device`` (a no-op for fp32)."""
     if dtype is None:
-        return contextlib.nullcontext()
+        return nullcontext()
     return torch.autocast(device_type=device.type, dtype=dtype)
-

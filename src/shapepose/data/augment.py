@@ -59,7 +59,9 @@ def translation_targets(df: pd.DataFrame, boxes: np.ndarray) -> np.ndarray:
 def cut_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
               size: int) -> torch.Tensor:
     """Resample the network boxes out of cached crops: ``(B,S,S,3) uint8 -> (B,3,size,size)`` float in
-    [0, 1]. ``cache_boxes``/``boxes`` are (cx, cy, side) in image pixels."""
+    [0, 1], on the device of ``cache`` (move the uint8 crops there first: a quarter of the bytes of
+    the float images, and the resampling runs on the GPU). ``cache_boxes``/``boxes`` are
+    (cx, cy, side) in image pixels."""
     s_cache = cache.shape[1]
     scale = s_cache / cache_boxes[:, 2]
     x0 = (boxes[:, 0] - boxes[:, 2] / 2 - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
@@ -67,19 +69,28 @@ def cut_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
     side = boxes[:, 2] * scale
     rois = np.stack([np.arange(len(boxes)), x0, y0, x0 + side, y0 + side], axis=1)
     images = cache.permute(0, 3, 1, 2).float().div_(255.0)
-    return roi_align(images, torch.from_numpy(rois).float(), output_size=size, spatial_scale=1.0,
-                     sampling_ratio=2, aligned=True)
+    return roi_align(images, torch.from_numpy(rois).float().to(cache.device), output_size=size,
+                     spatial_scale=1.0, sampling_ratio=2, aligned=True)
 
 
-def random_blur(images: torch.Tensor, p: float, rng: np.random.Generator) -> torch.Tensor:
-    """Gaussian-blur each image with probability ``p`` (sigma 0.5-1.5 px), in place of a copy."""
-    chosen = np.flatnonzero(rng.random(len(images)) < p)
+def blur_sigmas(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+    """The blur of ``n`` images: sigma (0.5-1.5 px) for each image chosen with probability ``p``,
+    0 for the others. Drawn for a whole batch, so that a rank blurring its shard blurs what one
+    process would."""
+    chosen = rng.random(n) < p
+    sigmas = np.zeros(n)
+    sigmas[chosen] = rng.uniform(0.5, 1.5, size=int(chosen.sum()))
+    return sigmas
+
+
+def blur(images: torch.Tensor, sigmas: np.ndarray) -> torch.Tensor:
+    """Gaussian-blur (5 px kernel) each image whose sigma is > 0, in place of a copy."""
+    chosen = np.flatnonzero(sigmas > 0)
     if len(chosen) == 0:
         return images
     out = images.clone()
     for i in chosen:
-        sigma = float(rng.uniform(0.5, 1.5))
-        out[i] = gaussian_blur(images[i], kernel_size=5, sigma=sigma)
+        out[i] = gaussian_blur(images[i], kernel_size=5, sigma=float(sigmas[i]))
     return out
 
 

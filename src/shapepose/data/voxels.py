@@ -347,7 +347,8 @@ class VolumeRotator:
                 ix, iy, iz = cell.long()
                 flat.append((ix * D + iy) * D + iz + b * D ** 3)
         out = torch.zeros(len(flat) * D ** 3, dtype=torch.float32, device=self.device)
-        out[torch.cat(flat)] = 1.0
+        if flat:
+            out[torch.cat(flat)] = 1.0
         return out.view(len(flat), 1, D, D, D)
 
 

@@ -1,6 +1,11 @@
 """Stage II batches: the training/validation split of the training images, and network inputs with
 their targets for rows of the instance table (shared by the shared initialisation and the
-regressors, so both see the same crops and augmentation)."""
+regressors, so both see the same crops and augmentation).
+
+The augmentation of a batch is drawn for the whole (global) batch and the inputs are built for the
+part of it a rank trains on (``keep``), so that every image gets the same jitter and blur however
+many ranks share the batch; the uint8 crops go to the device before they are resampled.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from shapepose.data.augment import (cut_crops, jitter_boxes, normalize, object_boxes, random_blur,
-                                    translation_targets)
+from shapepose.data.augment import (blur, blur_sigmas, cut_crops, jitter_boxes, normalize,
+                                    object_boxes, translation_targets)
 from shapepose.data.prepared import Prepared
 from shapepose.data.targets import Targets
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
@@ -34,16 +39,21 @@ class ImageMaker:
         self.data, self.size, self.jitter, self.blur_p, self.device = data, image_size, jitter, blur_p, device
         self.boxes = object_boxes(data.table)
 
-    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None
+    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None, keep: slice = slice(None)
                  ) -> tuple[torch.Tensor, np.ndarray]:
-        """Normalised images ``(B,3,S,S)`` (channels-last, on the device) and the boxes used."""
+        """Normalised images ``(B,3,S,S)`` (channels-last, on the device) of ``rows[keep]`` and the
+        boxes used; with an ``rng`` the augmentation is drawn for all of ``rows``."""
         boxes = self.boxes[rows]
+        sigmas = None
         if rng is not None:
             boxes = jitter_boxes(self.data.table.iloc[rows], boxes, self.jitter, rng)
-        images = cut_crops(self.data.crops[rows], self.data.cache_boxes[rows], boxes, self.size)
-        if rng is not None:
-            images = random_blur(images, self.blur_p, rng)
-        return normalize(images).to(self.device).contiguous(memory_format=torch.channels_last), boxes
+            sigmas = blur_sigmas(len(rows), self.blur_p, rng)[keep]
+        rows, boxes = rows[keep], boxes[keep]
+        images = cut_crops(self.data.crops[rows].to(self.device), self.data.cache_boxes[rows], boxes,
+                           self.size)
+        if sigmas is not None:
+            images = blur(images, sigmas)
+        return normalize(images).contiguous(memory_format=torch.channels_last), boxes
 
     def shape_ids(self, rows: np.ndarray) -> torch.Tensor:
         return torch.tensor(self.data.table["shape_id"].to_numpy(np.int64)[rows]).to(self.device)
@@ -58,9 +68,10 @@ class BatchMaker(ImageMaker):
         super().__init__(data, image_size, jitter, blur_p, device)
         self.rotation, self.translation, self.targets = rotation, translation, targets
 
-    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None  # type: ignore[override]
-                 ) -> dict[str, torch.Tensor]:
-        images, boxes = super().__call__(rows, rng)
+    def __call__(self, rows: np.ndarray, rng: np.random.Generator | None,  # type: ignore[override]
+                 keep: slice = slice(None)) -> dict[str, torch.Tensor]:
+        images, boxes = super().__call__(rows, rng, keep)
+        rows = rows[keep]
         R = torch.from_numpy(self.data.rotations(rows)).float().to(self.device)
         labels, deltas = self.rotation.encode(R)
         t = torch.from_numpy(translation_targets(self.data.table.iloc[rows], boxes)).to(self.device)

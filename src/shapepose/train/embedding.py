@@ -10,7 +10,10 @@ in the default memory layout: channels-last-3d was measured slower for this trun
 
 Reproducibility: the samples and the dropout of epoch ``e`` depend on (seed, e) only, so a run
 resumed from its checkpoint ends with the same weights as an uninterrupted one; the evaluation set is
-a fixed draw from the seed.
+a fixed draw from the seed. Data-parallel over the ranks of :mod:`shapepose.distributed`: each rank
+trains on its shard of every batch of the epoch's samples (its dropout drawn from (seed, e, rank):
+with dropout on, W ranks train like one process statistically, not to float rounding); rank 0
+evaluates, logs and writes.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from shapepose.atomic import atomic_path
 from shapepose.categories import ROTATIONALLY_SYMMETRIC
 from shapepose.checkpoint import load_checkpoint, resume_path, save_checkpoint, try_resume
 from shapepose.data.voxels import VolumeRotator
+from shapepose.distributed import Ranks, weighted
 from shapepose.errors import DataError
 from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.pose_error import ACC_THRESHOLD_DEG, error_cdf, pose_figures
@@ -234,9 +238,10 @@ def _evaluate(model: EmbeddingNet, rotator: VolumeRotator, codec: RotationCodec,
 
 def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: np.ndarray,
                     categories: Sequence[str], model_dir: str | Path, live_dir: str | Path,
-                    device: torch.device, dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
+                    ranks: Ranks, dtype: torch.dtype | None) -> tuple[EmbeddingNet, dict[str, float],
                                                          dict[str, np.ndarray]]:
-    """Train (or resume) the embedding network; returns it, its held-out metrics and errors.
+    """Train (or resume) the embedding network on ``ranks``; returns it, its held-out metrics and
+    errors (empty on the ranks other than 0).
 
     A checkpoint (``checkpoints/train_embedding/<embedding>.pt``, outside DVC's outs, which DVC
     clears before a stage runs) is written after every epoch, with the epochs' logged values, and
@@ -244,7 +249,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     whole) holds ``model.pt``, the final network (weights plus constructor args in ``extra``);
     ``live_dir`` the DVCLive log (:class:`EpochLog`). Throughput goes to the timing log only.
     """
-    n_shapes = rotator.n_shapes
+    n_shapes, device = rotator.n_shapes, ranks.device
     torch.manual_seed(settings.seed)
     model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim,
                          settings.dropout).to(device)
@@ -254,8 +259,10 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     checkpoint = resume_path(STAGE, settings.embedding)
     resumed = try_resume(checkpoint, model, optimizer, fingerprint)
     start = int(resumed["epoch"]) if resumed else 0
-    log = EpochLog(live_dir, checkpoint.with_suffix(".live"),
-                   resumed["extra"]["history"] if resumed else ())
+    net = ranks.wrap(model)
+    if ranks.main:
+        log = EpochLog(live_dir, checkpoint.with_suffix(".live"),
+                       resumed["extra"]["history"] if resumed else ())
     eval_ids, eval_R = evaluation_samples(n_shapes, settings.eval_samples, settings.seed)
     metrics, errors = {}, {}
     samples_per_s = []
@@ -263,51 +270,59 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     total_steps = settings.epochs * len(batches)
     for epoch in range(start, settings.epochs):
         ids, R, torch_seed = epoch_samples(n_shapes, settings.samples_per_epoch, settings.seed, epoch)
-        torch.manual_seed(torch_seed)
+        torch.manual_seed(torch_seed + ranks.rank)
         model.train()
         sums = np.zeros(4)
         tic = time.perf_counter()
         for step, first in enumerate(tqdm(batches, desc=f"{settings.embedding} epoch {epoch + 1}/"
-                                          f"{settings.epochs}", unit="batch", disable=not os.isatty(2))):
+                                          f"{settings.epochs}", unit="batch",
+                                          disable=not (ranks.main and os.isatty(2)))):
             set_learning_rate(optimizer, learning_rate(settings.schedule, epoch * len(batches) + step,
                                                        total_steps, settings.lr))
-            sl = slice(first, first + settings.batch_size)
-            volume = _volumes(rotator, ids[sl], R[sl], device)
-            shape_id, rot = ids[sl].to(device), R[sl].to(device)
+            batch_ids, batch_R = ids[first:first + settings.batch_size], R[first:first + settings.batch_size]
+            volume = _volumes(rotator, batch_ids[ranks.part], batch_R[ranks.part], device)
+            shape_id, rot = batch_ids[ranks.part].to(device), batch_R[ranks.part].to(device)
             labels, deltas = codec.encode(rot)
             with autocast(device, dtype):
-                out = model(volume)
-            losses = (shape_loss(out["shape_logits"], shape_id),
-                      rotation_bin_loss(out["bin_logits"], labels, settings.bce_reduction),
-                      rotation_delta_loss(out["sixd"], deltas, labels))
+                out = net(volume)
+            instances, pairs = ranks.weights(torch.stack([
+                torch.tensor(float(len(shape_id)), device=device), (labels > 0).sum().float()]))
+            losses = (weighted(shape_loss(out["shape_logits"], shape_id), instances),
+                      weighted(rotation_bin_loss(out["bin_logits"], labels, settings.bce_reduction),
+                               instances),
+                      weighted(rotation_delta_loss(out["sixd"], deltas, labels), pairs))
             loss = losses[0] + losses[1] + losses[2]
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            sums += len(shape_id) * np.array([loss.item()] + [x.item() for x in losses])
+            sums += len(batch_ids) * np.array([loss.item()] + [x.item() for x in losses]) / ranks.world
         samples_per_s.append(len(ids) / (time.perf_counter() - tic))
-        means = sums / len(ids)
-        metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype, settings,
-                                    categories)
-        log.log({"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
-                 "train/delta_r": means[3],
-                 **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
-        save_checkpoint(checkpoint, model, optimizer, epoch + 1,
-                        extra={"fingerprint": fingerprint, "history": log.history})
-        print(f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}, shape "
-              f"acc {metrics['shape_acc_rotated']:.3f}, retrieval "
-              f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
-              f"{metrics['pose_med_err_deg']:.1f} deg")
-    if not metrics:  # resumed after the last epoch: evaluate the finished network
-        metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype, settings,
-                                    categories)
-    with atomic_path(model_dir, directory=True) as tmp:
-        save_checkpoint(tmp / "model.pt", model, None, settings.epochs,
-                        extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
-    log.finish()
-    write_timing(STAGE, settings.embedding, {"samples_per_s": samples_per_s,
-                                             "resumed_after_epoch": start})
-    checkpoint.unlink(missing_ok=True)
+        means = ranks.total(torch.from_numpy(sums).to(device)).cpu().numpy() / len(ids)
+        if ranks.main:
+            metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype,
+                                        settings, categories)
+            log.log({"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
+                     "train/delta_r": means[3],
+                     **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
+            save_checkpoint(checkpoint, model, optimizer, epoch + 1,
+                            extra={"fingerprint": fingerprint, "history": log.history})
+            print(f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}, "
+                  f"shape acc {metrics['shape_acc_rotated']:.3f}, retrieval "
+                  f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
+                  f"{metrics['pose_med_err_deg']:.1f} deg")
+        ranks.barrier()
+    if ranks.main:
+        if not metrics:  # resumed after the last epoch: evaluate the finished network
+            metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype,
+                                        settings, categories)
+        with atomic_path(model_dir, directory=True) as tmp:
+            save_checkpoint(tmp / "model.pt", model, None, settings.epochs,
+                            extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
+        log.finish()
+        write_timing(STAGE, settings.embedding, {"samples_per_s": samples_per_s,
+                                                 "resumed_after_epoch": start})
+        checkpoint.unlink(missing_ok=True)
+    ranks.barrier()
     return model, metrics, errors
 
 

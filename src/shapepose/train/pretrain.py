@@ -6,7 +6,8 @@ here too), on a task that is not pose: which CAD model the crop shows (cross-ent
 models, which implies the category). Every variant then starts from the same backbone, so the
 ablation stays fair, and the seven regressors share the cost of learning image features instead of
 each paying it. Same crops and augmentation as Stage II (:mod:`shapepose.train.batches`); AdamW with
-a constant or one-cycle learning rate; resumable after every epoch like the other training stages.
+a constant or one-cycle learning rate; resumable after every epoch and data-parallel over ranks
+(:mod:`shapepose.distributed`) like the other training stages.
 
 With ``pretrain.epochs = 0`` the stage writes only ``meta.json``; the regressors then start from
 ``regressor.pretrained_weights`` (e.g. ImageNet weights in the ``paper`` profile) or from scratch.
@@ -29,9 +30,10 @@ from shapepose.atomic import atomic_path
 from shapepose.checkpoint import load_checkpoint, resume_path, save_checkpoint, try_resume
 from shapepose.config import Config
 from shapepose.data.prepared import Prepared, load_prepared
+from shapepose.distributed import Ranks, weighted
 from shapepose.errors import DataError
 from shapepose.models.regression import FEATURE_DIMS, build_backbone
-from shapepose.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
+from shapepose.runtime import autocast, resolve_dtype, seed_everything
 from shapepose.timing import write_timing
 from shapepose.train.batches import ImageMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
@@ -77,20 +79,22 @@ def _top1(model: ShapeClassifier, make: ImageMaker, rows: np.ndarray, batch_size
     return correct / max(len(rows), 1)
 
 
-def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: Path) -> dict[str, float]:
-    """Train the shared backbone and write ``out_dir`` (``backbone.pt``, ``meta.json``) and the
-    DVCLive log ``live_dir``, each as a whole; returns the last validation figures."""
+def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: Path,
+                      ranks: Ranks) -> dict[str, float]:
+    """Train the shared backbone on ``ranks`` and write (rank 0) ``out_dir`` (``backbone.pt``,
+    ``meta.json``) and the DVCLive log ``live_dir``, each as a whole; returns the last validation
+    figures (empty on the other ranks)."""
     p, r = cfg.pretrain, cfg.regressor
     meta = {"epochs": p.epochs, "backbone": r.backbone, "image_size": r.image_size}
     if p.epochs == 0:
-        with atomic_path(out_dir, directory=True) as tmp:
-            (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-        with atomic_path(live_dir, directory=True) as tmp:
-            (tmp / "README.txt").write_text("pretrain.epochs = 0: no shared initialisation\n")
+        if ranks.main:
+            with atomic_path(out_dir, directory=True) as tmp:
+                (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+            with atomic_path(live_dir, directory=True) as tmp:
+                (tmp / "README.txt").write_text("pretrain.epochs = 0: no shared initialisation\n")
         return {}
     seed_everything(cfg.seed)
-    set_threads(cfg.device.workers)
-    device = select_device()
+    device = ranks.device
     dtype = resolve_dtype(cfg.device.precision, device)
     data = load_prepared(prepared_dir)
     train_rows, val_rows = split_train_val(data.table, r.val_fraction, cfg.seed)
@@ -103,7 +107,10 @@ def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: 
     fp = _fingerprint(cfg, data)
     resumed = try_resume(ckpt, model, optimizer, fp)
     start_epoch = int(resumed["epoch"]) if resumed else 0
-    log = EpochLog(live_dir, ckpt.with_suffix(".live"), resumed["extra"]["history"] if resumed else ())
+    net = ranks.wrap(model)
+    if ranks.main:
+        log = EpochLog(live_dir, ckpt.with_suffix(".live"),
+                       resumed["extra"]["history"] if resumed else ())
     make = ImageMaker(data, r.image_size, r.jitter, r.blur_p, device)
     steps = int(np.ceil(len(train_rows) / p.batch_size))
     val: dict[str, float] = {}
@@ -115,34 +122,41 @@ def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: 
         total = 0.0
         tic = time.perf_counter()
         for step in tqdm(range(steps), desc=f"pretrain epoch {epoch + 1}/{p.epochs}", leave=False,
-                         mininterval=5):
+                         mininterval=5, disable=not ranks.main):
             set_learning_rate(optimizer, learning_rate(p.schedule, epoch * steps + step, p.epochs * steps, p.lr))
             rows = order[step * p.batch_size:(step + 1) * p.batch_size]
-            images, _ = make(rows, epoch_rng)
+            images, _ = make(rows, epoch_rng, ranks.part)
             with autocast(device, dtype):
-                logits = model(images)
-            loss = losses.shape_loss(logits, make.shape_ids(rows))
+                logits = net(images)
+            mine = rows[ranks.part]
+            share = ranks.weights(torch.tensor([float(len(mine))], device=device))[0]
+            loss = weighted(losses.shape_loss(logits, make.shape_ids(mine)), share)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            total += float(loss.detach())
+            total += float(loss.detach()) / ranks.world
         images_per_s.append(len(train_rows) / (time.perf_counter() - tic))
-        values = {"train/cls": total / steps}
-        if len(val_rows):
+        total = float(ranks.total(torch.tensor(total, dtype=torch.float64, device=device)))
+        if ranks.main:
+            values = {"train/cls": total / steps}
+            if len(val_rows):
+                val = {"top1": _top1(model, make, val_rows, p.batch_size, dtype)}
+                values["val/top1"] = val["top1"]
+            log.log(values)
+            save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
+            print(f"pretrain: epoch {epoch + 1}/{p.epochs}: loss {values['train/cls']:.3f}"
+                  + "".join(f", {k} {v:.3f}" for k, v in val.items()))
+        ranks.barrier()
+    if ranks.main:
+        if resumed and not val and len(val_rows):  # resumed after the last epoch
             val = {"top1": _top1(model, make, val_rows, p.batch_size, dtype)}
-            values["val/top1"] = val["top1"]
-        log.log(values)
-        save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
-        print(f"pretrain: epoch {epoch + 1}/{p.epochs}: loss {values['train/cls']:.3f}"
-              + "".join(f", {k} {v:.3f}" for k, v in val.items()))
-    if resumed and not val and len(val_rows):  # resumed after the last epoch
-        val = {"top1": _top1(model, make, val_rows, p.batch_size, dtype)}
-    with atomic_path(out_dir, directory=True) as tmp:
-        save_checkpoint(tmp / BACKBONE_FILE, model.backbone, None, p.epochs, {"fingerprint": fp})
-        (tmp / "meta.json").write_text(json.dumps({**meta, "val_top1": val.get("top1")}, indent=2) + "\n")
-    log.finish()
-    write_timing(STAGE, "backbone", {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
-    ckpt.unlink(missing_ok=True)
+        with atomic_path(out_dir, directory=True) as tmp:
+            save_checkpoint(tmp / BACKBONE_FILE, model.backbone, None, p.epochs, {"fingerprint": fp})
+            (tmp / "meta.json").write_text(json.dumps({**meta, "val_top1": val.get("top1")}, indent=2) + "\n")
+        log.finish()
+        write_timing(STAGE, "backbone", {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
+        ckpt.unlink(missing_ok=True)
+    ranks.barrier()
     return val
 
 

@@ -8,7 +8,8 @@ Loss = L_embed (L1 to the cached Stage I target; absent for ``none``) + L_cls (C
 it ran. Validation on a held-out part of the training split after every epoch, logged with DVCLive
 (:class:`EpochLog`); resumable checkpoints: the augmentation of epoch ``e`` depends on (seed, e)
 only, so a resumed run ends with the weights and logs of an uninterrupted one. Throughput goes to
-the timing log only.
+the timing log only. Data-parallel over the ranks of :mod:`shapepose.distributed`: each trains on
+its shard of every batch; rank 0 validates, logs and writes.
 """
 
 from __future__ import annotations
@@ -30,13 +31,14 @@ from shapepose.data.augment import object_boxes, translation_targets
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.data.targets import Targets, read_targets
 from shapepose.decoding import Decoder, decode
+from shapepose.distributed import Ranks, weighted
 from shapepose.errors import DataError
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.geometry.pose_error import pose_figures
 from shapepose.geometry.rotations import geodesic_deg
 from shapepose.geometry.so3_grid import read_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.runtime import autocast, resolve_dtype, seed_everything, select_device, set_threads
+from shapepose.runtime import autocast, resolve_dtype, seed_everything
 from shapepose.timing import write_timing
 from shapepose.train.batches import BatchMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
@@ -70,6 +72,18 @@ def total_loss(terms: dict[str, torch.Tensor], weights: LossWeights) -> torch.Te
     return sum(getattr(weights, name) * term for name, term in terms.items())
 
 
+def shard_terms(terms: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
+                ranks: Ranks) -> dict[str, torch.Tensor]:
+    """Each term as this rank's share of the global batch's term under DDP's gradient average
+    (:meth:`Ranks.weights`): ``delta_r`` is a mean over the active (instance, bin) pairs, the
+    others over the instances. The terms themselves for one process."""
+    counts = torch.stack([torch.tensor(float(len(batch["shape_id"])), device=ranks.device),
+                          (batch["labels"] > 0).sum().float()])
+    instances, pairs = ranks.weights(counts)
+    return {name: weighted(term, pairs if name == "delta_r" else instances)
+            for name, term in terms.items()}
+
+
 @torch.no_grad()
 def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.ndarray,
              batch_size: int, dtype: torch.dtype | None) -> dict[str, float]:
@@ -97,11 +111,11 @@ def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
 
 def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Path,
                     targets_root: Path, pretrain_dir: Path, out_dir: Path,
-                    live_dir: Path) -> dict[str, float]:
-    """Train ``variant`` and write ``out_dir`` (model.pt, bins.npy, shape_db.npy, meta.json) and the
-    DVCLive log ``live_dir``, each as a whole; returns the last validation figures. The backbone
-    starts from ``pretrain_dir`` when the ``pretrain`` stage trained one, else from
-    ``regressor.pretrained_weights`` or from scratch.
+                    live_dir: Path, ranks: Ranks) -> dict[str, float]:
+    """Train ``variant`` on ``ranks`` and write (rank 0) ``out_dir`` (model.pt, bins.npy,
+    shape_db.npy, meta.json) and the DVCLive log ``live_dir``, each as a whole; returns the last
+    validation figures (empty on the other ranks). The backbone starts from ``pretrain_dir`` when the
+    ``pretrain`` stage trained one, else from ``regressor.pretrained_weights`` or from scratch.
 
     A checkpoint (``checkpoints/train_regressor/<variant>.pt``, outside DVC's outs) is written after
     every epoch, with the epochs' logged values, and resumed from when the settings and data match.
@@ -109,8 +123,7 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     row = cfg.variants[variant]
     rc = cfg.regressor
     seed_everything(cfg.seed)
-    set_threads(cfg.device.workers)
-    device = select_device()
+    device = ranks.device
     dtype = resolve_dtype(cfg.device.precision, device)
     data = load_prepared(prepared_dir)
     bins = read_bins(bins_dir, row.bins)
@@ -138,7 +151,10 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     fp = fingerprint(cfg, variant, data)
     resumed = try_resume(ckpt, model, optimizer, fp)
     start_epoch = int(resumed["epoch"]) if resumed else 0
-    log = EpochLog(live_dir, ckpt.with_suffix(".live"), resumed["extra"]["history"] if resumed else ())
+    net = ranks.wrap(model)
+    if ranks.main:
+        log = EpochLog(live_dir, ckpt.with_suffix(".live"),
+                       resumed["extra"]["history"] if resumed else ())
     make = BatchMaker(data, rotation, translation, targets, rc.image_size, rc.jitter, rc.blur_p, device)
     decoder = Decoder(rotation, translation,
                       torch.from_numpy(targets.shape_db).to(device) if targets is not None else None,
@@ -155,36 +171,43 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
         objective = 0.0
         tic = time.perf_counter()
         for step in tqdm(range(steps_per_epoch), desc=f"{variant} epoch {epoch + 1}/{rc.epochs}",
-                         leave=False, mininterval=5):
+                         leave=False, mininterval=5, disable=not ranks.main):
             set_learning_rate(optimizer, learning_rate(rc.schedule, epoch * steps_per_epoch + step,
                                                        total_steps, rc.lr))
-            batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng)
+            batch = make(order[step * rc.batch_size:(step + 1) * rc.batch_size], epoch_rng, ranks.part)
             with autocast(device, dtype):
-                out = model(batch["images"])
-            terms = compute_losses(out, batch, targets is not None, cfg.bins.bce_reduction)
+                out = net(batch["images"])
+            terms = shard_terms(compute_losses(out, batch, targets is not None, cfg.bins.bce_reduction),
+                                batch, ranks)
             loss = total_loss(terms, rc.loss_weights)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
             for k, v in terms.items():
-                sums[k] += float(v.detach())
-            objective += float(loss.detach())
+                sums[k] += float(v.detach()) / ranks.world
+            objective += float(loss.detach()) / ranks.world
         images_per_s.append(len(train_rows) / (time.perf_counter() - tic))
-        values = {f"train/{k}": sums[k] / steps_per_epoch for k in LOSS_NAMES}
-        values["train/loss"] = objective / steps_per_epoch
-        if len(val_rows):
+        totals = ranks.total(torch.tensor([sums[k] for k in LOSS_NAMES] + [objective],
+                                          dtype=torch.float64, device=device)).tolist()
+        if ranks.main:
+            values = {f"train/{k}": totals[i] / steps_per_epoch for i, k in enumerate(LOSS_NAMES)}
+            values["train/loss"] = totals[-1] / steps_per_epoch
+            if len(val_rows):
+                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
+                values.update({f"val/{k}": v for k, v in val.items()})
+            log.log(values)
+            save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
+            print(f"{variant}: epoch {epoch + 1}/{rc.epochs}: loss {values['train/loss']:.3f}"
+                  + "".join(f", {k} {v:.3f}" for k, v in val.items()))
+        ranks.barrier()
+    if ranks.main:
+        if resumed and not val and len(val_rows):  # resumed after the last epoch
             val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
-            values.update({f"val/{k}": v for k, v in val.items()})
-        log.log(values)
-        save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
-        print(f"{variant}: epoch {epoch + 1}/{rc.epochs}: loss {values['train/loss']:.3f}"
-              + "".join(f", {k} {v:.3f}" for k, v in val.items()))
-    if resumed and not val and len(val_rows):  # resumed after the last epoch
-        val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
-    write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
-    log.finish()
-    write_timing(STAGE, variant, {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
-    ckpt.unlink(missing_ok=True)
+        write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
+        log.finish()
+        write_timing(STAGE, variant, {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
+        ckpt.unlink(missing_ok=True)
+    ranks.barrier()
     return val
 
 

@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup repro test bench params clean-venv
+.PHONY: setup repro test bench gpu-check params clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -24,6 +24,10 @@ test: setup
 
 bench: setup
 	$(PY) -m benchmarks
+
+# The paper profile's networks on the CUDA device present (exits 1 where there is none).
+gpu-check: setup
+	$(PY) scripts/gpu_check.py
 
 # Compose conf/ into params.yaml (what `dvc exp run` does with Hydra enabled).
 params: setup

@@ -36,8 +36,9 @@ def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, ba
     parts: list[dict[str, np.ndarray]] = []
     for start in range(0, len(rows), batch_size):
         sl = slice(start, start + batch_size)
-        images = cut_crops(data.crops[rows[sl]], data.cache_boxes[rows[sl]], boxes[sl], trained.image_size)
-        images = normalize(images).to(device).contiguous(memory_format=torch.channels_last)
+        images = cut_crops(data.crops[rows[sl]].to(device), data.cache_boxes[rows[sl]], boxes[sl],
+                           trained.image_size)   # uint8 to the device, resampled there
+        images = normalize(images).contiguous(memory_format=torch.channels_last)
         with autocast(device, dtype):
             out = trained.model(images)
         pred = decode(out, trained.decoder)

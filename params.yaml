@@ -26,7 +26,9 @@ embedding:
   schedule: onecycle
   weight_decay: 0.0
   dropout: false
-  database_rotations: 0
+  shape_loss: ce
+  triplet_margin: 1.0
+  database_rotations: 32
   epochs: 10
   samples_per_epoch: 5000
   batch_size: 64
@@ -68,6 +70,8 @@ regressor:
   pretrained_weights: null
   schedule: onecycle
   weight_decay: 0.05
+  shape_loss: ce
+  triplet_margin: 0.5
   loss_weights:
     embed: 10.0
     cls: 1.0
@@ -75,10 +79,12 @@ regressor:
     delta_r: 1.0
     bin_t: 1.0
     delta_t: 1.0
-  backbone: resnet10
+  backbone: resnet10s
   image_size: 64
   epochs: 2
   batch_size: 64
+retrieval:
+  index: auto
 report:
   qualitative_variant: full-b32
 data:
@@ -100,12 +106,13 @@ data:
   novel_categories: []
 profile: cpu
 synth:
-  train_images: 2400
+  train_images: 20000
   test_images: 900
   width: 320
   height: 240
   max_objects: 3
   cad_scale: 1
+  models_per_category: null
   train_look: randomized
   shifted_images: 600
 prepare:

@@ -1,7 +1,7 @@
 """Imports only run downward: plumbing (the runtime among it: device, threads, the GPU pool), then
-geometry and data, then the networks and what both training and evaluation share (decoding,
-checkpoints, data-parallel processes), then training and evaluation side by side, then reporting and
-the command line. Within a level a module imports only from its own package.
+geometry, retrieval indices and data, then the networks and what both training and evaluation share
+(decoding, checkpoints, data-parallel processes), then training and evaluation side by side, then
+reporting and the command line. Within a level a module imports only from its own package.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from import_graph import imported_modules, module_name, project_modules
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories"),
     ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.runtime",
-     "shapepose.geometry"),
+     "shapepose.geometry", "shapepose.retrieval_index"),
     ("shapepose.data",),
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
      "shapepose.checkpoint", "shapepose.distributed"),

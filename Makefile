@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup repro test bench params clean-venv readme sweep-large
+.PHONY: setup repro test bench gpu-check params clean-venv readme sweep-large
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -24,6 +24,10 @@ test: setup
 
 bench: setup
 	$(PY) -m benchmarks
+
+# The paper profile's networks on the CUDA device present (exits 1 where there is none).
+gpu-check: setup
+	$(PY) scripts/gpu_check.py
 
 # ce against triplet at 79 and 600 CAD models (profile large, full-b32) -> reports/large_cad.md
 # (scripts/large_cad_sweep.py; about 45 minutes on this 2-core machine under load, README's

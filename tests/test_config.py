@@ -193,3 +193,12 @@ def test_triplet_stage_i_needs_even_batches_and_models_per_category_needs_no_sca
     def both(r):
         r["synth"].update(models_per_category=50, cad_scale=2)
     assert "'synth.cad_scale' must be 1 when synth.models_per_category is set" in _bad(tmp_path, both)
+
+
+def test_data_parallel_needs_a_positive_count_and_no_batch_hard_triplet(tmp_path: Path) -> None:
+    assert "'device.nproc' must be >= 1" in _bad(tmp_path, lambda r: r["device"].update(nproc=0))
+
+    def triplet_ranks(r):
+        r["device"]["nproc"] = 2
+        r["embedding"].update(shape_loss="triplet", batch_size=32)
+    assert "'device.nproc' must be 1 with embedding.shape_loss=triplet" in _bad(tmp_path, triplet_ranks)

@@ -43,6 +43,7 @@ class DataConfig:
 class DeviceConfig:
     precision: str = MISSING
     workers: int = MISSING
+    nproc: int = MISSING
 
 
 @dataclass
@@ -198,6 +199,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
     _check(cfg.device.precision in PRECISIONS, "device.precision", f"one of {PRECISIONS}",
            cfg.device.precision)
     _check(cfg.device.workers >= 1, "device.workers", ">= 1", cfg.device.workers)
+    _check(cfg.device.nproc >= 1, "device.nproc", ">= 1 (training processes, one per GPU)",
+           cfg.device.nproc)
     for name in ("train_images", "test_images", "width", "height", "max_objects", "cad_scale"):
         value = getattr(cfg.synth, name)
         _check(value >= 1, f"synth.{name}", ">= 1", value)
@@ -248,6 +251,9 @@ def validate(cfg: Config, check_root: bool = False) -> None:
         _check(part.shape_loss in SHAPE_LOSSES, f"{section}.shape_loss", f"one of {SHAPE_LOSSES}",
                part.shape_loss)
         _check(part.triplet_margin > 0, f"{section}.triplet_margin", "> 0", part.triplet_margin)
+    _check(cfg.embedding.shape_loss == "ce" or cfg.device.nproc == 1, "device.nproc",
+           "1 with embedding.shape_loss=triplet (the batch-hard triplet loss needs the whole batch "
+           "in one process)", cfg.device.nproc)
     _check(cfg.embedding.shape_loss == "ce" or cfg.embedding.batch_size % 2 == 0,
            "embedding.batch_size", "even with embedding.shape_loss=triplet (a batch holds pairs: "
            "each model under two rotations)", cfg.embedding.batch_size)

@@ -178,7 +178,7 @@ def test_two_projects_write_the_same_bytes(trained: dict[str, Path]) -> None:
 
 def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path]) -> None:
     from shapepose.data.voxels import VolumeRotator
-    from shapepose.train.embedding import load_embedding_net
+    from shapepose.train.embedding import DATABASE_STREAM, load_embedding_net
 
     root = trained["b"]
     table = pd.read_parquet(root / "data/prepared/instances.parquet")
@@ -191,13 +191,17 @@ def test_targets_are_the_rotated_ground_truth_embeddings(trained: dict[str, Path
         net = load_embedding_net(root / f"models/embedding/{embedding}/model.pt", torch.device("cpu"))
         rotator = VolumeRotator.load(root / "data/voxels/samples.npz")
         row = 7
-        R = torch.as_tensor(table[ROTATION_COLUMNS].to_numpy(np.float32)[row].reshape(1, 3, 3),
+        R = torch.tensor(table[ROTATION_COLUMNS].to_numpy(np.float32)[row].reshape(1, 3, 3),
                             dtype=torch.float32)
+        params = yaml.safe_load((root / "params.yaml").read_text())
+        k = params["embedding"]["database_rotations"]
+        poses = torch.as_tensor(random_rotations(k, np.random.default_rng([params["seed"], DATABASE_STREAM])),
+                                dtype=torch.float32) if k else torch.eye(3)[None]
         with torch.no_grad():
             expected = net.embed(rotator(torch.tensor([table["shape_id"][row]]), R))
-            canonical = net.embed(rotator(torch.tensor([1]), torch.eye(3)[None]))
+            model_1 = net.embed(rotator(torch.ones(len(poses), dtype=torch.long), poses)).mean(dim=0)
         np.testing.assert_allclose(targets[row], expected[0].numpy(), rtol=1e-4, atol=1e-5)
-        np.testing.assert_allclose(db[1], canonical[0].numpy(), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(db[1], model_1.numpy(), rtol=1e-4, atol=1e-5)
 
 
 def test_bad_embedding_exits_with_a_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -56,7 +56,7 @@ from shapepose.train.schedule import learning_rate, make_optimizer, set_learning
 
 STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
-_DATABASE_STREAM = 104729  # the shape database's rotations
+DATABASE_STREAM = 104729  # the shape database's rotations
 
 
 @dataclass
@@ -151,7 +151,7 @@ def shape_database(model: EmbeddingNet, rotator: VolumeRotator, rotations: int, 
     if rotations == 0:
         return run_network(model, rotator, torch.arange(n), torch.eye(3).expand(n, 3, 3), device,
                            dtype, batch_size)["embedding"]
-    R = torch.as_tensor(random_rotations(rotations, np.random.default_rng([seed, _DATABASE_STREAM])),
+    R = torch.as_tensor(random_rotations(rotations, np.random.default_rng([seed, DATABASE_STREAM])),
                         dtype=torch.float32)
     ids = torch.arange(n).repeat_interleave(rotations)
     out = run_network(model, rotator, ids, R.repeat(n, 1, 1), device, dtype, batch_size)["embedding"]

@@ -2,7 +2,8 @@
 
 1. Oracle: for each embedding, the Stage I target of every default-set test object (its
    ground-truth CAD voxels at its ground-truth pose, `data/targets/<embedding>/targets.npy`) is matched
-   to the canonical-pose shape database by L2 over the retrieval slice. This is the ceiling that
+   to the shape database (`shape_db.npy`: canonical pose, or the mean over
+   `embedding.database_rotations` poses) by L2 over the retrieval slice. This is the ceiling that
    Stage II's regression can reach, and it isolates what disentangling buys from how well the
    images are regressed.
 2. Regression gap: for each trained embedding variant, the mean L1 (per entry) of its predicted

@@ -45,7 +45,7 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
     train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
                     Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant)
     device = select_device()
-    _, metrics = evaluate_variant(load_regressor(model_dir, device), data,
+    _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index), data,
                                   list(cfg.data.categories), cfg.regressor.batch_size,
                                   resolve_dtype(cfg.device.precision, device), device)
     with atomic_path(out) as tmp:

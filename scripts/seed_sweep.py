@@ -26,6 +26,7 @@ import numpy as np
 from shapepose.atomic import atomic_path
 from shapepose.config import Config, load_params, variant_of
 from shapepose.data.prepared import Prepared, load_prepared
+from shapepose.distributed import data_parallel
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.reporting.claims import FIGURES, claims_table, figure
@@ -43,7 +44,8 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
         return cached["metrics"]
     model_dir = root / str(seed) / "models" / variant
     train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
-                    Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant)
+                    Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant,
+                    data_parallel(1, cfg.device.workers))
     device = select_device()
     _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index), data,
                                   list(cfg.data.categories), cfg.regressor.batch_size,

@@ -19,8 +19,9 @@ repro: setup
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
 	$(PY) -m shapepose.reporting.readme README.md reports/tables
 
+# One pytest worker per core; each test file stays on one worker (module fixtures run once).
 test: setup
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n auto --dist loadfile
 
 bench: setup
 	$(PY) -m benchmarks

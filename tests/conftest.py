@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import fixtures_objectnet3d
 import pytest
+import torch
 from fixtures_pascal3d import Fixture, build_fixture
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _share_the_cores() -> None:
+    """Under pytest-xdist, each worker's torch gets its share of the cores: oversubscribed OpenMP
+    threads spin and slow every worker down."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 @pytest.fixture(scope="session")

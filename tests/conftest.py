@@ -42,3 +42,13 @@ def objectnet3d_fixture(tmp_path_factory: pytest.TempPathFactory) -> fixtures_ob
 def fresh_objectnet3d(tmp_path: Path) -> fixtures_objectnet3d.Fixture:
     """A private copy of the tiny ObjectNet3D root, for tests that break it."""
     return fixtures_objectnet3d.build_fixture(tmp_path / "ObjectNet3D")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Files with end-to-end (`slow`) tests first, the longest first, so that pytest-xdist starts
+    them at once instead of leaving one worker alone with them at the end."""
+    slow: dict[Path, int] = {}
+    for item in items:
+        if item.get_closest_marker("slow"):
+            slow[item.path] = slow.get(item.path, 0) + 1
+    items.sort(key=lambda item: -slow.get(item.path, 0))

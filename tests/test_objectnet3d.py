@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
+from instance_checks import assert_row_is_the_annotation
 from fixtures_objectnet3d import (SIZE, Cell, Fixture, cad_struct_array, make_object,
                                   viewpoint, write_mat73, write_record)
 from omegaconf import OmegaConf
@@ -44,11 +45,7 @@ def test_rows_carry_the_annotations_with_the_toolbox_fills(table: pd.DataFrame,
     offsets = {"aeroplane": 0, "bed": 3, "car": 5}
     for row in table.itertuples():
         exp = fx.expected[row.instance_id]
-        xmin, ymin, xmax, ymax = exp["bbox"]
-        assert (row.x1, row.y1, row.x2, row.y2) == (xmin - 1, ymin - 1, xmax, ymax)
-        assert (row.px, row.py) == (exp["px"] - 1, exp["py"] - 1)
-        assert row.cad_index == exp["cad_index"] - 1
-        assert row.shape_id == offsets[row.category] + row.cad_index
+        assert_row_is_the_annotation(row, exp, offsets)
         assert (row.img_w, row.img_h) == SIZE and row.source == "objectnet3d"
         for name in ("category", "split", "image_path", "azimuth", "elevation", "theta",
                      "distance", "focal", "viewport", "truncated", "occluded", "difficult"):

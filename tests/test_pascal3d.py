@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
+from instance_checks import assert_row_is_the_annotation
 from fixtures_pascal3d import (PASCAL_SIZE, VOC_MAIN, Fixture, make_object, viewpoint,
                                write_record)
 from scipy.spatial.transform import Rotation
@@ -39,11 +40,7 @@ def test_rows_carry_the_annotations_converted_once(table: pd.DataFrame,
     offsets = {"aeroplane": 0, "car": 3}
     for row in table.itertuples():
         exp = pascal_fixture.expected[row.instance_id]
-        xmin, ymin, xmax, ymax = exp["bbox"]
-        assert (row.x1, row.y1, row.x2, row.y2) == (xmin - 1, ymin - 1, xmax, ymax)
-        assert (row.px, row.py) == (exp["px"] - 1, exp["py"] - 1)
-        assert row.cad_index == exp["cad_index"] - 1
-        assert row.shape_id == offsets[row.category] + row.cad_index
+        assert_row_is_the_annotation(row, exp, offsets)
         assert (row.img_w, row.img_h) == (exp["img_w"], exp["img_h"])
         for name in ("category", "source", "split", "image_path", "azimuth", "elevation",
                      "theta", "distance", "focal", "viewport", "truncated", "occluded",

@@ -22,6 +22,7 @@ embedding:
   - entangled
   dim: 1024
   bins: 32
+  eval_every: 5
   lr: 0.003
   schedule: onecycle
   weight_decay: 0.0

@@ -30,6 +30,7 @@ embedding:
   kinds: [disentangled, entangled]
   dim: 1024           # disentangled: 512 shape + 512 pose; entangled: one 1024 vector
   bins: 32
+  eval_every: 1       # the held-out evaluation after every this many epochs (and after the last)
   lr: 1.0e-4
   schedule: constant  # constant (the paper) | onecycle (shapepose.train.schedule)
   weight_decay: 0.0   # AdamW's decoupled decay; 0 = the paper's Adam

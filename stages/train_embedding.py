@@ -33,6 +33,7 @@ def main() -> None:
     settings = EmbeddingSettings(embedding=embedding, seed=cfg.seed, dim=e.dim, lr=e.lr,
                                  epochs=e.epochs, samples_per_epoch=e.samples_per_epoch,
                                  batch_size=e.batch_size, eval_samples=e.eval_samples,
+                                 eval_every=e.eval_every,
                                  alpha=cfg.bins.alpha, beta_deg=cfg.bins.beta_deg,
                                  precision=cfg.device.precision, schedule=e.schedule,
                                  weight_decay=e.weight_decay, dropout=e.dropout,

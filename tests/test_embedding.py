@@ -210,3 +210,26 @@ def test_bad_embedding_exits_with_a_message(tmp_path: Path, monkeypatch: pytest.
     with pytest.raises(SystemExit) as exc:
         _run_stage("train_embedding.py", "sideways")
     assert exc.value.code == 2 and "disentangled" in capsys.readouterr().err
+
+
+def test_held_out_evaluation_runs_every_eval_every_epochs_and_after_the_last(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """epochs 3, eval_every 2: the DVCLive log has train/ keys at every epoch (steps 0, 1, 2) and
+    val/ keys at epochs 2 and 3 only (steps 1, 2); the stage's metrics are the last epoch's."""
+    from fixtures_training import write_params, write_stage_i_inputs
+
+    write_params(tmp_path, 3, {"embedding": {"eval_every": 2}})
+    write_stage_i_inputs(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SHAPEPOSE_DEVICE", "cpu")
+    _run_stage("train_embedding.py", "disentangled")
+    plots = tmp_path / "metrics/train/embedding/disentangled/plots/metrics"
+
+    def steps(key: str) -> list[int]:
+        return pd.read_csv(plots / f"{key}.tsv", sep="\t")["step"].tolist()
+
+    assert steps("train/loss") == [0, 1, 2]
+    assert steps("val/pose_med_err_deg") == [1, 2]
+    last = pd.read_csv(plots / "val/pose_med_err_deg.tsv", sep="\t")["pose_med_err_deg"].iloc[-1]
+    metrics = json.loads((tmp_path / "metrics/embedding/disentangled.json").read_text())
+    assert metrics["pose_med_err_deg"] == pytest.approx(last)

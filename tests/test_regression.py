@@ -155,3 +155,16 @@ def test_bin_loss_sum_is_n_times_the_mean() -> None:
     assert float(total) == pytest.approx(32 * float(mean), rel=1e-6)
     with pytest.raises(ValueError, match="reduction"):
         rotation_bin_loss(logits, labels, "max")
+
+
+def test_batched_blur_equals_torchvisions_gaussian_blur_per_image() -> None:
+    from torchvision.transforms.functional import gaussian_blur
+
+    from shapepose.data.augment import blur
+    images = torch.rand(6, 3, 20, 20, generator=torch.Generator().manual_seed(0))
+    sigmas = np.array([0.0, 0.7, 0.0, 1.5, 1.1, 0.0])
+    out = blur(images, sigmas)
+    for i, sigma in enumerate(sigmas):
+        expected = gaussian_blur(images[i], kernel_size=5, sigma=float(sigma)) if sigma else images[i]
+        assert torch.allclose(out[i], expected, atol=1e-6)
+    assert torch.equal(blur(images, np.zeros(6)), images)

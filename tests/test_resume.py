@@ -25,7 +25,7 @@ EPOCHS = 3
 
 
 def _stage_i_project(root: Path) -> None:
-    write_params(root, EPOCHS)
+    write_params(root, EPOCHS, {"embedding": {"eval_every": 2}})  # a resumed epoch without evaluation
     write_stage_i_inputs(root)
 
 

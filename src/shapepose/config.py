@@ -89,6 +89,7 @@ class EmbeddingConfig:
     samples_per_epoch: int = MISSING
     batch_size: int = MISSING
     eval_samples: int = MISSING
+    eval_every: int = MISSING
     schedule: str = MISSING
     weight_decay: float = MISSING
     dropout: bool = MISSING
@@ -231,7 +232,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
            "an even number >= 2", cfg.embedding.dim)
     _check(cfg.embedding.bins in cfg.bins.sizes, "embedding.bins",
            f"one of bins.sizes {list(cfg.bins.sizes)}", cfg.embedding.bins)
-    for section, names in (("embedding", ("epochs", "samples_per_epoch", "batch_size", "eval_samples")),
+    for section, names in (("embedding", ("epochs", "samples_per_epoch", "batch_size", "eval_samples",
+                                          "eval_every")),
                            ("pretrain", ("batch_size",)),
                            ("regressor", ("image_size", "epochs", "batch_size", "translation_bins"))):
         for name in names:

@@ -4,7 +4,9 @@ The cache (``shapepose.data.crops``) holds, for every instance, a uint8 square c
 ``crop_side`` (original pixels) centred on ``(crop_cx, crop_cy)`` and resampled to ``S x S``: cache
 coordinate ``c`` in ``[0, S)`` is image coordinate ``crop_c - crop_side / 2 + c * crop_side / S``.
 The network sees a square box around the object (side ``max(w, h)`` times ``1 + 2 * INPUT_MARGIN``),
-jittered during training, cut out of the cached crop with ``roi_align``; blur is applied with
+jittered during training, cut out of the cached crop by bilinear resampling (``grid_sample``: the
+network box is about as many cache pixels wide as the network input, so one sample per output pixel
+loses nothing and costs a tenth of ``roi_align``'s 2x2 supersampling on CPU); blur is applied with
 probability ``blur_p``. The translation target is computed against the box actually used.
 """
 
@@ -13,8 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import torch
-from torchvision.ops import roi_align
-from torchvision.transforms.functional import gaussian_blur
+import torch.nn.functional as F
 
 from shapepose.geometry.camera import crop_translation
 
@@ -64,13 +65,19 @@ def cut_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
     (cx, cy, side) in image pixels."""
     s_cache = cache.shape[1]
     scale = s_cache / cache_boxes[:, 2]
-    x0 = (boxes[:, 0] - boxes[:, 2] / 2 - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
-    y0 = (boxes[:, 1] - boxes[:, 2] / 2 - (cache_boxes[:, 1] - cache_boxes[:, 2] / 2)) * scale
+    cx = (boxes[:, 0] - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
+    cy = (boxes[:, 1] - (cache_boxes[:, 1] - cache_boxes[:, 2] / 2)) * scale
     side = boxes[:, 2] * scale
-    rois = np.stack([np.arange(len(boxes)), x0, y0, x0 + side, y0 + side], axis=1)
+    # The affine map from output to cache coordinates, both normalised to [-1, 1] at pixel edges
+    # (align_corners=False): output pixel j samples cache pixel x0 + (j + 0.5) * side / size.
+    theta = np.zeros((len(boxes), 2, 3))
+    theta[:, 0, 0] = theta[:, 1, 1] = side / s_cache
+    theta[:, 0, 2] = 2 * cx / s_cache - 1
+    theta[:, 1, 2] = 2 * cy / s_cache - 1
+    theta_t = torch.from_numpy(theta).float().to(cache.device)
+    grid = F.affine_grid(theta_t, [len(boxes), 3, size, size], align_corners=False)
     images = cache.permute(0, 3, 1, 2).float().div_(255.0)
-    return roi_align(images, torch.from_numpy(rois).float().to(cache.device), output_size=size,
-                     spatial_scale=1.0, sampling_ratio=2, aligned=True)
+    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
 def blur_sigmas(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
@@ -84,13 +91,20 @@ def blur_sigmas(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
 
 
 def blur(images: torch.Tensor, sigmas: np.ndarray) -> torch.Tensor:
-    """Gaussian-blur (5 px kernel) each image whose sigma is > 0, in place of a copy."""
+    """Gaussian-blur (5 px kernel, reflected borders) each image whose sigma is > 0, in one grouped
+    convolution over the chosen images; returns a copy when any is chosen."""
     chosen = np.flatnonzero(sigmas > 0)
     if len(chosen) == 0:
         return images
+    n, (c, h, w) = len(chosen), images.shape[1:]
+    x = torch.arange(5, dtype=torch.float32, device=images.device) - 2
+    sigma = torch.from_numpy(sigmas[chosen]).float().to(images.device)
+    k1 = torch.softmax(-0.5 * (x[None] / sigma[:, None]) ** 2, dim=1)
+    kernels = (k1[:, :, None] * k1[:, None, :]).repeat_interleave(c, dim=0)[:, None]
+    index = torch.from_numpy(chosen).to(images.device)
+    padded = F.pad(images[index].reshape(1, n * c, h, w), (2, 2, 2, 2), mode="reflect")
     out = images.clone()
-    for i in chosen:
-        out[i] = gaussian_blur(images[i], kernel_size=5, sigma=float(sigmas[i]))
+    out[index] = F.conv2d(padded, kernels.to(images.dtype), groups=n * c).reshape(n, c, h, w)
     return out
 
 

@@ -19,6 +19,9 @@ from shapepose.data.prepared import Prepared
 from shapepose.data.targets import Targets
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 
+#: The instance-table columns that box jitter and the translation target read.
+BATCH_COLUMNS = ("x1", "y1", "x2", "y2", "px", "py", "distance", "viewport", "focal")
+
 
 def split_train_val(table: pd.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Row indices of the training split, divided by image (no image on both sides)."""
@@ -38,6 +41,9 @@ class ImageMaker:
                  device: torch.device) -> None:
         self.data, self.size, self.jitter, self.blur_p, self.device = data, image_size, jitter, blur_p, device
         self.boxes = object_boxes(data.table)
+        # The numeric columns the augmentation and the targets read, apart from the wide table:
+        # selecting a batch's rows of it costs a tenth as much.
+        self.columns = data.table[list(BATCH_COLUMNS)].astype(np.float64)
 
     def __call__(self, rows: np.ndarray, rng: np.random.Generator | None, keep: slice = slice(None)
                  ) -> tuple[torch.Tensor, np.ndarray]:
@@ -46,7 +52,7 @@ class ImageMaker:
         boxes = self.boxes[rows]
         sigmas = None
         if rng is not None:
-            boxes = jitter_boxes(self.data.table.iloc[rows], boxes, self.jitter, rng)
+            boxes = jitter_boxes(self.columns.iloc[rows], boxes, self.jitter, rng)
             sigmas = blur_sigmas(len(rows), self.blur_p, rng)[keep]
         rows, boxes = rows[keep], boxes[keep]
         images = cut_crops(self.data.crops[rows].to(self.device), self.data.cache_boxes[rows], boxes,
@@ -67,14 +73,15 @@ class BatchMaker(ImageMaker):
                  device: torch.device) -> None:
         super().__init__(data, image_size, jitter, blur_p, device)
         self.rotation, self.translation, self.targets = rotation, translation, targets
+        self.R = data.rotations()
 
     def __call__(self, rows: np.ndarray, rng: np.random.Generator | None,  # type: ignore[override]
                  keep: slice = slice(None)) -> dict[str, torch.Tensor]:
         images, boxes = super().__call__(rows, rng, keep)
         rows = rows[keep]
-        R = torch.from_numpy(self.data.rotations(rows)).float().to(self.device)
+        R = torch.from_numpy(self.R[rows]).float().to(self.device)
         labels, deltas = self.rotation.encode(R)
-        t = torch.from_numpy(translation_targets(self.data.table.iloc[rows], boxes)).to(self.device)
+        t = torch.from_numpy(translation_targets(self.columns.iloc[rows], boxes)).to(self.device)
         t_index, t_residual = self.translation.encode(t)
         batch = {"images": images, "R": R, "labels": labels, "deltas": deltas, "t_index": t_index,
                  "t_residual": t_residual, "t": t, "shape_id": self.shape_ids(rows)}

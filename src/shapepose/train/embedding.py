@@ -81,6 +81,7 @@ class EmbeddingSettings:
     shape_loss: str
     triplet_margin: float
     database_rotations: int
+    eval_every: int = 1     # held-out evaluation after every this many epochs, and after the last
 
     def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
         payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
@@ -324,18 +325,21 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
         samples_per_s.append(len(ids) / (time.perf_counter() - tic))
         means = ranks.total(torch.from_numpy(sums).to(device)).cpu().numpy() / len(ids)
         if ranks.main:
-            metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype,
-                                        settings, categories)
-            log.log({"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
-                     "train/delta_r": means[3],
-                     **{f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)}})
+            values = {"train/loss": means[0], "train/cls": means[1], "train/bin_r": means[2],
+                      "train/delta_r": means[3]}
+            report = f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}"
+            if (epoch + 1) % settings.eval_every == 0 or epoch + 1 == settings.epochs:
+                metrics, errors = _evaluate(model, rotator, codec, eval_ids, eval_R, device, dtype,
+                                            settings, categories)
+                values.update({f"val/{k}": v for k, v in metrics.items() if isinstance(v, float)})
+                accuracy = metrics.get("shape_acc_rotated")
+                report += (f", shape acc {'-' if accuracy is None else f'{accuracy:.3f}'}, retrieval "
+                           f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
+                           f"{metrics['pose_med_err_deg']:.1f} deg")
+            log.log(values)
             save_checkpoint(checkpoint, model, optimizer, epoch + 1,
                             extra={"fingerprint": fingerprint, "history": log.history})
-            accuracy = metrics.get("shape_acc_rotated")
-            print(f"train_embedding: {settings.embedding} epoch {epoch + 1}: loss {means[0]:.3f}, "
-                  f"shape acc {'-' if accuracy is None else f'{accuracy:.3f}'}, retrieval "
-                  f"{metrics['shape_retrieval_rotated_top1']:.3f}, pose med "
-                  f"{metrics['pose_med_err_deg']:.1f} deg")
+            print(report)
         ranks.barrier()
     if ranks.main:
         if not metrics:  # resumed after the last epoch: evaluate the finished network

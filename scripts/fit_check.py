@@ -19,9 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 
-from shapepose.config import load_params
-from shapepose.data.prepared import load_prepared
+from shapepose.config import Config, load_params
+from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.data.instances import default_mask
 from shapepose.evaluation.metrics import evaluate_predictions, size_groups
@@ -42,17 +43,24 @@ def _figures(metrics: dict) -> str:
     return f"{pose['med_err_deg']:.1f}° / {pose['acc_pi6']:.3f} / {top1:.3f}"
 
 
+def committed_workspace() -> tuple[Config, torch.device, torch.dtype | None, Prepared, np.ndarray,
+                                   np.ndarray]:
+    """What a check of the committed models reads: params, device and precision, the prepared
+    data, and the training/validation rows the regressors were trained and validated on."""
+    cfg = load_params(Path("params.yaml"))
+    set_threads(cfg.device.workers)
+    device = select_device()
+    data = load_prepared(Path("data/prepared"))
+    train_rows, val_rows = split_train_val(data.table, cfg.regressor.val_fraction, cfg.seed)
+    return cfg, device, resolve_dtype(cfg.device.precision, device), data, train_rows, val_rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+")
     parser.add_argument("--n", type=int, default=1500, help="training objects to score")
     args = parser.parse_args()
-    cfg = load_params(Path("params.yaml"))
-    set_threads(cfg.device.workers)
-    device = select_device()
-    dtype = resolve_dtype(cfg.device.precision, device)
-    data = load_prepared(Path("data/prepared"))
-    train_rows, val_rows = split_train_val(data.table, cfg.regressor.val_fraction, cfg.seed)
+    cfg, device, dtype, data, train_rows, val_rows = committed_workspace()
     rng = np.random.default_rng([cfg.seed, 11])
     fit_rows = np.sort(rng.choice(train_rows, min(args.n, len(train_rows)), replace=False))
     categories = list(cfg.data.categories)

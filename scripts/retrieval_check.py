@@ -1,0 +1,95 @@
+"""Why does retrieval by the regressed embedding trail the classifier? The regression error against
+the spacing of the shape database, and Top-1 under other searches of the same predictions.
+
+For each variant with an embedding (default: full-b32 and entangled-b32) the committed model embeds
+the validation rows held out of the training split and the test rows, without augmentation. Printed
+per split (all objects, not class means):
+
+- the mean L2 distance of the predicted retrieval vector to its target (the Stage I embedding of
+  the object's own model in its own pose), of the target to its model's database vector, and the
+  median distance from a database vector to the nearest other model's;
+- Top-1 of the target itself (what a perfect regression would reach), and of the prediction by L2
+  (the method: `shapepose.decoding`) and by cosine distance, each against the committed database
+  (`embedding.database_rotations` random poses averaged) and against the mean of the targets over
+  the training objects (the training split's poses averaged); Top-1 by the classifier head.
+
+Run after `dvc repro`: `python scripts/retrieval_check.py [--variants full-b32]` (it shares
+`scripts/fit_check.py`'s set-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from fit_check import committed_workspace
+from shapepose.data.targets import read_targets
+from shapepose.evaluation.inference import load_regressor
+from shapepose.runtime import autocast
+from shapepose.train.batches import ImageMaker
+
+
+@torch.no_grad()
+def predicted(model: torch.nn.Module, make: ImageMaker, rows: np.ndarray, part: slice,
+              batch_size: int, dtype: torch.dtype | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Retrieval slices of the predicted embeddings of ``rows`` and the classifier's choices."""
+    vectors, choices = [], []
+    for start in range(0, len(rows), batch_size):
+        images, _ = make(rows[start:start + batch_size], None)
+        with autocast(make.device, dtype):
+            out = model(images)
+        vectors.append(out["embedding"].float().cpu()[:, part])
+        if "shape_logits" in out:
+            choices.append(out["shape_logits"].float().argmax(1).cpu())
+    return torch.cat(vectors), (torch.cat(choices) if choices else None)
+
+
+def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosine: bool = False) -> float:
+    """Fraction of queries whose nearest database row (L2, or cosine) is their own model."""
+    if cosine:
+        queries, database = F.normalize(queries, dim=1), F.normalize(database, dim=1)
+    return float((torch.cdist(queries.double(), database.double()).argmin(1).numpy() == truth).mean())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32"])
+    args = parser.parse_args()
+    cfg, device, dtype, data, train_rows, val_rows = committed_workspace()
+    shape_id = data.table["shape_id"].to_numpy(np.int64)
+    test_rows = np.flatnonzero((data.table["split"] == "test").to_numpy())
+    for variant in args.variants:
+        embedding = cfg.variants[variant].embedding
+        targets = read_targets(Path("data/targets") / embedding, len(data.table), data.n_shapes)
+        part = targets.shape_slice
+        trained = load_regressor(Path("models/regressor") / variant, device)
+        make = ImageMaker(data, trained.image_size, 0.0, 0.0, device)
+        database = torch.from_numpy(targets.shape_db[:, part])
+        ids = torch.from_numpy(shape_id[train_rows])
+        sums = torch.zeros_like(database).index_add_(0, ids, torch.from_numpy(targets.vectors[train_rows][:, part]))
+        posed = sums / torch.bincount(ids, minlength=len(database)).clamp(min=1)[:, None].float()
+        gaps = torch.cdist(database, database).fill_diagonal_(float("inf")).min(1).values
+        print(f"## {variant} ({embedding}, retrieval slice {part.start}:{part.stop}; database "
+              f"nearest-other-model distance, median {float(gaps.median()):.1f})\n")
+        print("| split | n | prediction→target | target→database | Top-1 target | L2 database "
+              "| cosine database | L2 training poses | cosine training poses | classifier |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name, rows in (("validation", val_rows), ("test", test_rows)):
+            query, choice = predicted(trained.model, make, rows, part, cfg.regressor.batch_size, dtype)
+            target, truth = torch.from_numpy(targets.vectors[rows][:, part]), shape_id[rows]
+            cells = [f"{float((query - target).norm(dim=1).mean()):.1f}",
+                     f"{float((target - database[truth]).norm(dim=1).mean()):.1f}",
+                     f"{top1(target, database, truth):.3f}",
+                     *(f"{top1(query, db, truth, cosine):.3f}" for db in (database, posed)
+                       for cosine in (False, True)),
+                     "–" if choice is None else f"{float((choice.numpy() == truth).mean()):.3f}"]
+            print(f"| {name} | {len(rows)} | " + " | ".join(cells) + " |")
+        print()
+
+
+if __name__ == "__main__":
+    main()

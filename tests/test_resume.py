@@ -62,8 +62,12 @@ def _checkpoint_times(proc: subprocess.Popen, checkpoint: Path) -> list[float]:
     """Wait for ``proc``, noting when each new checkpoint appears (every save is a new inode)."""
     times, inode = [], None
     while proc.poll() is None:
-        if checkpoint.exists() and checkpoint.stat().st_ino != inode:
-            inode = checkpoint.stat().st_ino
+        try:
+            current = checkpoint.stat().st_ino
+        except FileNotFoundError:  # not written yet, or removed as the stage finishes
+            current = inode
+        if current != inode:
+            inode = current
             times.append(time.monotonic())
         time.sleep(0.002)
     return times

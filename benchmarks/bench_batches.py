@@ -9,6 +9,8 @@ with the implementation it replaced, on this machine.
    one grouped convolution (`shapepose.data.augment.blur`; the same values).
 3. Selecting a batch's rows for the box jitter and the translation target: `iloc` on the whole
    instance table against `iloc` on the numeric columns alone (`ImageMaker.columns`).
+4. The three together against one training step of the profile's regressor (ResNet-10s, 64 px,
+   `bench_backbones.network_step`): the share of a step that making its batch took before and after.
 
 Run: `python benchmarks/bench_batches.py [--batch 64] [--threads 2]`.
 """
@@ -25,6 +27,7 @@ import torch.nn.functional as F
 from torchvision.ops import roi_align
 from torchvision.transforms.functional import gaussian_blur
 
+from bench_backbones import network_step
 from shapepose.data.augment import blur, cut_crops
 from shapepose.runtime import set_threads
 from shapepose.train.batches import BATCH_COLUMNS
@@ -76,6 +79,7 @@ def main() -> None:
                       110 * (1 + rng.uniform(-0.05, 0.05, n))], axis=1)  # input margin 0.05, jitter
     before = ms_per_call(lambda: roi_align_crops(cache, cache_boxes, boxes, size))
     after = ms_per_call(lambda: cut_crops(cache, cache_boxes, boxes, size))
+    parts = [(before, after)]
     diff = float((roi_align_crops(cache, cache_boxes, boxes, size)
                   - cut_crops(cache, cache_boxes, boxes, size)).abs().mean())
     print(f"crop resampling ({n} images, {cache_px} -> {size} px): roi_align 2x2 {before:.1f} ms, "
@@ -86,6 +90,7 @@ def main() -> None:
     sigmas = np.where(rng.random(n) < 0.2, rng.uniform(0.5, 1.5, n), 0.0)
     before = ms_per_call(lambda: blur_per_image(images, sigmas))
     after = ms_per_call(lambda: blur(images, sigmas))
+    parts.append((before, after))
     same = torch.allclose(blur_per_image(images, sigmas), blur(images, sigmas), atol=1e-6)
     print(f"blur ({int((sigmas > 0).sum())} of {n} images): per image {before:.2f} ms, grouped "
           f"convolution {after:.2f} ms (x{before / after:.1f}); same values: {same}")
@@ -102,8 +107,15 @@ def main() -> None:
     batch = rng.permutation(rows)[:n]
     before = ms_per_call(lambda: (table.iloc[batch], table.iloc[batch]), repeats=100)
     after = ms_per_call(lambda: (columns.iloc[batch], columns.iloc[batch]), repeats=100)
+    parts.append((before, after))
     print(f"row selection (twice per batch, {rows} rows): whole table {before:.2f} ms, numeric "
           f"columns {after:.2f} ms (x{before / after:.1f})")
+
+    step = ms_per_call(network_step("resnet10s", size, n), repeats=10)
+    made_before, made_after = (sum(p[i] for p in parts) for i in (0, 1))
+    print(f"batch making against a resnet10s training step ({step:.0f} ms): before {made_before:.1f} ms "
+          f"({made_before / (made_before + step):.0%} of step + batch), after {made_after:.1f} ms "
+          f"({made_after / (made_after + step):.0%})")
 
 
 if __name__ == "__main__":

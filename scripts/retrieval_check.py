@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from fit_check import committed_workspace
 from shapepose.data.targets import read_targets
 from shapepose.evaluation.inference import load_regressor
+from shapepose.retrieval_index import nearest_shapes
 from shapepose.runtime import autocast
 from shapepose.train.batches import ImageMaker
 
@@ -49,10 +50,12 @@ def predicted(model: torch.nn.Module, make: ImageMaker, rows: np.ndarray, part: 
 
 
 def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosine: bool = False) -> float:
-    """Fraction of queries whose nearest database row (L2, or cosine) is their own model."""
+    """Fraction of queries whose nearest database row is their own model, by the method's exact L2
+    search (:func:`nearest_shapes`), or by cosine distance (the same search on unit vectors)."""
     if cosine:
         queries, database = F.normalize(queries, dim=1), F.normalize(database, dim=1)
-    return float((torch.cdist(queries.double(), database.double()).argmin(1).numpy() == truth).mean())
+    nearest, _ = nearest_shapes(queries, database, k=1)
+    return float((nearest[:, 0].numpy() == truth).mean())
 
 
 def main() -> None:

@@ -165,6 +165,17 @@ def test_readme_results_are_the_committed_tables() -> None:
     assert expected in (ROOT / "README.md").read_text(), "run `make readme` after dvc repro"
 
 
+def test_readme_wall_times_and_claims_are_the_committed_reports() -> None:
+    """The per-stage wall times and the claims table are reports/ files, pasted by `make readme`."""
+    from shapepose.reporting.readme import FILE_BLOCKS, file_block, markers
+
+    text = (ROOT / "README.md").read_text()
+    for name, file_name in FILE_BLOCKS:
+        begin, end = markers(name)
+        block = f"{begin}\n\n{file_block(ROOT / 'reports' / file_name)}\n{end}"
+        assert block in text, f"README.md's {name} block is not reports/{file_name}: run `make readme`"
+
+
 @pytest.mark.parametrize("argv", [["s.py"], ["s.py", "joint"], ["s.py", "entangled", "extra"]])
 def test_stage_i_scripts_reject_a_bad_embedding(argv: list[str]) -> None:
     with pytest.raises(ConfigError, match="usage: s.py EMBEDDING"):

@@ -219,6 +219,31 @@ def test_readme_results_section_is_replaced_idempotently(tmp_path):
     assert readme.read_text() == first
 
 
+def test_readme_file_blocks_take_the_reports_files(tmp_path):
+    """A README with stage-times markers gets reports/stage_times.md between them; one without
+    the claims markers needs no reports/seed_sweep.md."""
+    write_tables(build_tables(VARIANTS, write_metrics(tmp_path), "synth"), tmp_path / "reports/tables")
+    (tmp_path / "reports/stage_times.md").write_text("| stage | s |\n|---|---|\n| `x` | 1 |\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{BEGIN}\n{END}\n\ntimes:\n<!-- stage-times:begin -->\nold\n"
+                      "<!-- stage-times:end -->\nafter\n")
+    assert update_readme(readme, tmp_path / "reports/tables") is True
+    text = readme.read_text()
+    assert ("<!-- stage-times:begin -->\n\n| stage | s |\n|---|---|\n| `x` | 1 |\n\n"
+            "<!-- stage-times:end -->\nafter\n") in text and "\nold\n" not in text
+    assert update_readme(readme, tmp_path / "reports/tables") is False
+
+
+def test_readme_block_without_its_report_fails_clearly(tmp_path):
+    write_tables(build_tables(VARIANTS, write_metrics(tmp_path), "synth"), tmp_path / "reports/tables")
+    readme = tmp_path / "README.md"
+    text = f"{BEGIN}\n{END}\n<!-- claims:begin -->\n<!-- claims:end -->\n"
+    readme.write_text(text)
+    with pytest.raises(DataError, match="seed_sweep.md: not found"):
+        update_readme(readme, tmp_path / "reports/tables")
+    assert readme.read_text() == text
+
+
 @pytest.mark.parametrize("text", ["# no markers\n", f"{END}\n{BEGIN}\n", f"{BEGIN}\n{BEGIN}\n{END}\n"])
 def test_readme_without_proper_markers_fails_clearly(tmp_path, text):
     readme = tmp_path / "README.md"

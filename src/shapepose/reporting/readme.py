@@ -1,8 +1,11 @@
-"""The README's results section, regenerated from the report tables.
+"""The README's generated sections, regenerated from the files in ``reports/``.
 
 ``python -m shapepose.reporting.readme [README.md] [reports/tables]`` replaces the text between
 ``<!-- results:begin -->`` and ``<!-- results:end -->`` with the Markdown tables and links to the
-main figures. Running it twice gives the same file.
+main figures, and the text between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` with
+``reports/`` files for each of :data:`FILE_BLOCKS` whose markers the README has (the per-stage wall
+times of ``scripts/timed_repro.py``, the claims of ``scripts/seed_sweep.py``), so that no figure
+is pasted by hand. Running it twice gives the same file.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from shapepose.errors import DataError, stage_main
 
 BEGIN = "<!-- results:begin -->"
 END = "<!-- results:end -->"
+FILE_BLOCKS = (("stage-times", "stage_times.md"), ("claims", "seed_sweep.md"))
 SECTIONS = (("pose_ablation", "Pose ablation (paper Table 3)"),
             ("retrieval_comparison", "Shape retrieval (paper Table 2)"),
             ("pose_comparison", "Pose estimation per category (paper Table 1)"),
@@ -48,20 +52,47 @@ def results_section(tables_dir: Path, relative_to: Path) -> str:
     return "\n".join(parts)
 
 
+def markers(name: str) -> tuple[str, str]:
+    """The begin and end lines of the generated block ``name``."""
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+def check_markers(text: str, begin: str, end: str, where: Path) -> None:
+    """A DataError naming ``where`` unless ``text`` has one ``begin`` line before one ``end``."""
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise DataError(f"{where}: expected one '{begin}' line followed by one '{end}' line "
+                        f"around a generated section (found {text.count(begin)} and "
+                        f"{text.count(end)})")
+
+
+def replace_block(text: str, begin: str, end: str, body: str, where: Path) -> str:
+    """``text`` with what lies between its one ``begin`` and one ``end`` line replaced by ``body``."""
+    check_markers(text, begin, end, where)
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f"{head}{begin}\n\n{body}\n{end}{tail}"
+
+
+def file_block(path: Path) -> str:
+    """A ``reports/`` file as the body of its block."""
+    if not path.is_file():
+        raise DataError(f"{path}: not found (the README has its markers; run the script that "
+                        "writes it, see the README)")
+    return path.read_text(encoding="utf-8").strip() + "\n"
+
+
 def update_readme(readme_path: str | Path, tables_dir: str | Path) -> bool:
-    """Replace the results section of ``readme_path``; True when the file changed."""
+    """Replace the generated sections of ``readme_path``; True when the file changed."""
     readme_path, tables_dir = Path(readme_path), Path(tables_dir)
     if not readme_path.is_file():
         raise DataError(f"{readme_path}: not found")
     text = readme_path.read_text(encoding="utf-8")
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise DataError(f"{readme_path}: expected one '{BEGIN}' line followed by one '{END}' line "
-                        f"around the results section (found {text.count(BEGIN)} and "
-                        f"{text.count(END)})")
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    body = results_section(tables_dir, readme_path.parent)
-    new = f"{head}{BEGIN}\n\n{body}\n{END}{tail}"
+    check_markers(text, BEGIN, END, readme_path)
+    new = replace_block(text, BEGIN, END, results_section(tables_dir, readme_path.parent), readme_path)
+    for name, file_name in FILE_BLOCKS:
+        begin, end = markers(name)
+        if begin in new or end in new:
+            new = replace_block(new, begin, end, file_block(tables_dir.parent / file_name), readme_path)
     if new == text:
         return False
     with atomic_path(readme_path) as tmp:
@@ -75,7 +106,7 @@ def main() -> None:
     parser.add_argument("tables_dir", nargs="?", default="reports/tables")
     args = parser.parse_args()
     changed = update_readme(args.readme, args.tables_dir)
-    print(f"{args.readme}: results section {'updated' if changed else 'already up to date'}")
+    print(f"{args.readme}: generated sections {'updated' if changed else 'already up to date'}")
 
 
 if __name__ == "__main__":

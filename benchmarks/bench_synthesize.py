@@ -40,7 +40,7 @@ def main() -> None:
         parallel = time.perf_counter() - start
         n_objects = stats["n_objects"]
 
-        settings = Settings(tuple(cats), 0, cfg.width, cfg.height, cfg.max_objects, 1, str(Path(tmp) / "serial"))
+        settings = Settings.of(cfg, cats, 0, Path(tmp) / "serial")
         database, renderer = _worker_state(settings)
         jobs = plan_jobs(cfg, cats, 0)
         timings: dict[str, float] = {}

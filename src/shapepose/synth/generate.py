@@ -61,6 +61,8 @@ class Job:
 
 @dataclass(frozen=True)
 class Settings:
+    """The part of a run every image needs, small and picklable for the worker pool."""
+
     categories: tuple[str, ...]
     seed: int
     width: int
@@ -69,6 +71,12 @@ class Settings:
     cad_scale: int
     models_per_category: int | None
     out_dir: str
+
+    @classmethod
+    def of(cls, cfg: SynthConfig, categories: list[str], seed: int, out_dir: Path) -> "Settings":
+        """What every image of a run shares: ``cfg``'s sizes, the categories, seed and output root."""
+        return cls(tuple(categories), int(seed), cfg.width, cfg.height, cfg.max_objects, cfg.cad_scale,
+                   cfg.models_per_category, str(out_dir))
 
 
 def _voc_id(local: int, base: int) -> str:
@@ -202,8 +210,7 @@ def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir
     categories = list(categories)
     for category, models in build_database(categories, cfg.cad_scale, cfg.models_per_category).items():
         write_cad(out_dir, category, models)
-    settings = Settings(tuple(categories), int(seed), cfg.width, cfg.height, cfg.max_objects, cfg.cad_scale,
-                        cfg.models_per_category, str(out_dir))
+    settings = Settings.of(cfg, categories, seed, out_dir)
     jobs = plan_shifted_jobs(cfg, categories) if shifted else plan_jobs(cfg, categories, seed)
     start = time.perf_counter()
     images = list(tqdm(_results(jobs, settings, workers), total=len(jobs), desc="synthesize",

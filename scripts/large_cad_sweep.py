@@ -1,16 +1,19 @@
 """Large CAD databases: the shape cross-entropy against the triplet ranking loss at 79 and 600 models.
 
-Runs the pipeline's stage scripts for ``full-b32`` under ``profile=large`` (50 procedural models per
-category; ``synth.models_per_category=null`` gives PASCAL3D+'s 79) with ``embedding.shape_loss`` and
+Runs the pipeline's stage scripts for ``full-b32`` under ``--profile`` (``large``: a CPU-sized budget
+with 50 procedural models per category; ``cpu``: the default run's budget, 20,000 training images,
+with ``synth.models_per_category=50``; ``null`` gives PASCAL3D+'s 79) with ``embedding.shape_loss`` and
 ``regressor.shape_loss`` both ``ce`` or both ``triplet``, each in its own folder under ``--root``
-(git-ignored ``experiments/``): one dataset per database size, shared by its two losses. A folder
-whose params and code are unchanged is not run again (delete it after a change of code). Writes
-``reports/large_cad.md``: Top-1 (by the nearest embedding, the primary retrieval; by the
+(git-ignored ``experiments/``): one dataset and one shared initialisation (``pretrain``, which no
+shape loss enters) per database size, shared by its two losses. A folder whose params and code are
+unchanged is not run again (delete it after a change of code). Writes ``reports/large_cad.md``
+(``reports/large_cad_<profile>.md`` for another profile): Top-1 (by the nearest embedding, the primary retrieval; by the
 classifier where there is one), MedErr and Acc_pi/6 (class means, default test set), Stage I's
 retrieval on rotated voxels, the training wall time (Stage I + Stage II) and the retrieval time per
 query (the search of ``retrieval.index`` over the database, and the classifier's head).
 
-Run: ``make sweep-large`` (``python scripts/large_cad_sweep.py [--threads N] [-S key=value ...]``).
+Run: ``make sweep-large`` (``python scripts/large_cad_sweep.py [--profile P] [--threads N]
+[-S key=value ...]``); ``--profile cpu`` takes about an hour on 2 cores.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import argparse
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -37,9 +41,10 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANT = "full-b32"
 DATABASES = {"79": "null", "600": "50"}         # label -> synth.models_per_category
 LOSSES = ("ce", "triplet")
-DATA_STAGES = (("synthesize",), ("prepare",), ("voxelize",), ("rotation_bins", "32"))
-DATA_PRODUCTS = ("synth", "synth_shifted", "prepared", "voxels", "bins")
-TRAIN_STAGES = (("train_embedding", "disentangled"), ("embed_targets", "disentangled"), ("pretrain",),
+DATA_STAGES = (("synthesize",), ("prepare",), ("voxelize",), ("rotation_bins", "32"), ("pretrain",))
+DATA_PRODUCTS = ("data/synth", "data/synth_shifted", "data/prepared", "data/voxels", "data/bins",
+                 "models/pretrain")
+TRAIN_STAGES = (("train_embedding", "disentangled"), ("embed_targets", "disentangled"),
                 ("train_regressor", VARIANT), ("evaluate", VARIANT))
 QUERIES, BATCH = 1024, 64
 
@@ -104,9 +109,12 @@ def retrieval_times(model_dir: Path, index: str) -> dict[str, float | str | None
             "n_shapes": len(decoder.shape_index)}
 
 
-def run_database(label: str, models: str, root: Path, threads: int, extra: list[str]) -> list[dict]:
-    """The dataset of one database size, then both losses on it; one result row per loss."""
-    base = ["profile=large", f"synth.models_per_category={models}", f"device.workers={threads}", *extra]
+def run_database(label: str, models: str, root: Path, profile: str, threads: int,
+                 extra: list[str]) -> list[dict]:
+    """The dataset and shared initialisation of one database size, then both losses on it; one
+    result row per loss."""
+    base = [f"profile={profile}", f"synth.models_per_category={models}", f"device.workers={threads}",
+            *extra]
     data_dir = root / label
     (data_dir / "data").mkdir(parents=True, exist_ok=True)
     data_seconds = _run_stages(data_dir, compose_params(base, ROOT / "conf"), DATA_STAGES, threads)
@@ -118,9 +126,12 @@ def run_database(label: str, models: str, root: Path, threads: int, extra: list[
         workdir = root / f"{label}-{loss}"
         (workdir / "data").mkdir(parents=True, exist_ok=True)
         for product in DATA_PRODUCTS:
-            link = workdir / "data" / product
+            link = workdir / product
+            link.parent.mkdir(parents=True, exist_ok=True)
+            if link.is_dir() and not link.is_symlink():  # a loss folder's own, as written before
+                shutil.rmtree(link)                      # the initialisation moved to the dataset
             if not link.is_symlink():
-                link.symlink_to(Path("..", "..", label, "data", product))
+                link.symlink_to(Path("..", "..", label, product))
         seconds = _run_stages(workdir, params, TRAIN_STAGES, threads)
         metrics = json.loads((workdir / "metrics" / "eval" / f"{VARIANT}.json").read_text())
         stage1 = json.loads((workdir / "metrics" / "embedding" / "disentangled.json").read_text())
@@ -143,17 +154,18 @@ def _cell(value: float | None, digits: int) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-def table(rows: list[dict], threads: int, extra: list[str]) -> str:
+def table(rows: list[dict], profile: str, threads: int, extra: list[str]) -> str:
     """The Markdown report; the total counts each dataset's stages once."""
     data = {r["models"]: sum(r["stage_s"][s[0]] for s in DATA_STAGES) for r in rows}
     total_s = sum(data.values()) + sum(r["stage_s"][s[0]] for r in rows for s in TRAIN_STAGES)
-    command = "make sweep-large" if not extra and threads == 2 else (
-        "python scripts/large_cad_sweep.py --threads {}{}".format(threads, "".join(f" -S {x}" for x in extra)))
+    command = "make sweep-large" if not extra and threads == 2 and profile == "large" else (
+        "python scripts/large_cad_sweep.py --profile {} --threads {}{}".format(
+            profile, threads, "".join(f" -S {x}" for x in extra)))
     lines = [
         "# Large CAD databases: shape cross-entropy against the triplet ranking loss",
         "",
-        f"`{command}` (profile `large`, variant `{VARIANT}`; {threads} thread(s); total "
-        f"{total_s / 60:.0f} min including the two datasets). Class means on the default test set. "
+        f"`{command}` (profile `{profile}`, variant `{VARIANT}`; {threads} thread(s); total "
+        f"{total_s / 60:.0f} min including the two datasets and initialisations). Class means on the default test set. "
         "Top-1 = retrieval by the nearest embedding (the primary retrieval); by classifier = the "
         "shape head, which the triplet networks do not have. Stage I Top-1 = retrieving rotated "
         "voxel models among the canonical-pose database with the Stage I network alone. Training = "
@@ -180,17 +192,20 @@ def table(rows: list[dict], threads: int, extra: list[str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--root", type=Path, default=ROOT / "experiments" / "large_cad")
+    parser.add_argument("--profile", default="large", help="the conf/profile every run composes")
+    parser.add_argument("--root", type=Path, help="default: experiments/large_cad[_<profile>]")
     parser.add_argument("--threads", type=int, default=2, help="device.workers and the BLAS threads")
     parser.add_argument("-S", dest="overrides", action="append", default=[],
                         help="a further Hydra override for every run, e.g. -S regressor.epochs=4")
-    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "large_cad.md")
+    parser.add_argument("--out", type=Path, help="default: reports/large_cad[_<profile>].md")
     args = parser.parse_args()
+    name = "large_cad" if args.profile == "large" else f"large_cad_{args.profile}"
+    root, out = args.root or ROOT / "experiments" / name, args.out or ROOT / "reports" / f"{name}.md"
     torch.set_num_threads(args.threads)
     rows = [row for label, models in DATABASES.items()
-            for row in run_database(label, models, args.root, args.threads, args.overrides)]
-    text = table(rows, args.threads, args.overrides)
-    with atomic_path(args.out) as tmp:
+            for row in run_database(label, models, root, args.profile, args.threads, args.overrides)]
+    text = table(rows, args.profile, args.threads, args.overrides)
+    with atomic_path(out) as tmp:
         tmp.write_text(text)
     print(text)
 

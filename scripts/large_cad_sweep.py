@@ -109,6 +109,19 @@ def retrieval_times(model_dir: Path, index: str) -> dict[str, float | str | None
             "n_shapes": len(decoder.shape_index)}
 
 
+def _link(path: Path, target: Path) -> None:
+    """``path`` as a symbolic link to ``target``, replacing whatever else is there (a folder's own
+    copy from an earlier layout of the sweep, a link elsewhere)."""
+    if path.is_symlink() and Path(os.readlink(path)) == target:
+        return
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    elif path.exists():
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.symlink_to(target)
+
+
 def run_database(label: str, models: str, root: Path, profile: str, threads: int,
                  extra: list[str]) -> list[dict]:
     """The dataset and shared initialisation of one database size, then both losses on it; one
@@ -124,14 +137,8 @@ def run_database(label: str, models: str, root: Path, profile: str, threads: int
         params = compose_params(overrides, ROOT / "conf")
         validate(from_container(params))
         workdir = root / f"{label}-{loss}"
-        (workdir / "data").mkdir(parents=True, exist_ok=True)
         for product in DATA_PRODUCTS:
-            link = workdir / product
-            link.parent.mkdir(parents=True, exist_ok=True)
-            if link.is_dir() and not link.is_symlink():  # a loss folder's own, as written before
-                shutil.rmtree(link)                      # the initialisation moved to the dataset
-            if not link.is_symlink():
-                link.symlink_to(Path("..", "..", label, product))
+            _link(workdir / product, Path("..", "..", label, product))
         seconds = _run_stages(workdir, params, TRAIN_STAGES, threads)
         metrics = json.loads((workdir / "metrics" / "eval" / f"{VARIANT}.json").read_text())
         stage1 = json.loads((workdir / "metrics" / "embedding" / "disentangled.json").read_text())

@@ -4,7 +4,7 @@ The paper's Stage II target is the Stage I embedding of the object's model *in t
 retrieval compares the regressed shape vector with the database (the model's vector averaged over
 `embedding.database_rotations` poses). Were Stage I's shape vector pose-invariant, as the paper
 intends, the two would coincide. Here they do not: `scripts/retrieval_check.py` puts a target at a
-mean L2 of about 9.6 from its own model's database vector, with the nearest other model at a median
+mean L2 of about 11.6 from its own model's database vector, with the nearest other model at a median
 12.1. This probe retrains one disentangled variant with the shape half of every target replaced by
 its model's database vector (the pose half unchanged) and prints its validation figures beside the
 committed run's: if the pose noise of the targets were what limits retrieval, Top-1 would rise.
@@ -30,6 +30,7 @@ from shapepose.data.targets import read_targets, write_targets
 from shapepose.distributed import data_parallel
 from shapepose.train.regressor import train_regressor
 
+
 def invariant_targets(source: Path, destination: Path, shape_id: np.ndarray, n_shapes: int) -> None:
     """Write ``source``'s targets into ``destination`` with each row's retrieval slice replaced by
     its model's database vector."""
@@ -52,6 +53,8 @@ def main() -> None:
     parser.add_argument("--root", type=Path, default=Path("experiments/target_probe"))
     args = parser.parse_args()
     cfg = load_params()
+    if args.variant not in cfg.variants:
+        parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")
     embedding = cfg.variants[args.variant].embedding
     if embedding != "disentangled":
         parser.error(f"--variant {args.variant}: embedding {embedding!r}; the probe needs a "

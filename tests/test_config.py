@@ -167,13 +167,13 @@ def test_readme_results_are_the_committed_tables() -> None:
 
 def test_readme_wall_times_and_claims_are_the_committed_reports() -> None:
     """The per-stage wall times and the claims table are reports/ files, pasted by `make readme`."""
-    from shapepose.reporting.readme import FILE_BLOCKS, file_block, markers
+    from shapepose.reporting.readme import FILE_BLOCKS, file_block, markers, replace_block
 
     text = (ROOT / "README.md").read_text()
     for name, file_name in FILE_BLOCKS:
-        begin, end = markers(name)
-        block = f"{begin}\n\n{file_block(ROOT / 'reports' / file_name)}\n{end}"
-        assert block in text, f"README.md's {name} block is not reports/{file_name}: run `make readme`"
+        pasted = replace_block(text, *markers(name), lambda: file_block(ROOT / "reports" / file_name),
+                               ROOT / "README.md")
+        assert pasted == text, f"README.md's {name} block is not reports/{file_name}: run `make readme`"
 
 
 @pytest.mark.parametrize("argv", [["s.py"], ["s.py", "joint"], ["s.py", "entangled", "extra"]])

@@ -12,13 +12,19 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from shapepose.atomic import atomic_path
 from shapepose.errors import DataError, stage_main
 
-BEGIN = "<!-- results:begin -->"
-END = "<!-- results:end -->"
+
+def markers(name: str) -> tuple[str, str]:
+    """The begin and end lines of the generated block ``name``."""
+    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+
+
+BEGIN, END = markers("results")
 FILE_BLOCKS = (("stage-times", "stage_times.md"), ("claims", "seed_sweep.md"))
 SECTIONS = (("pose_ablation", "Pose ablation (paper Table 3)"),
             ("retrieval_comparison", "Shape retrieval (paper Table 2)"),
@@ -52,25 +58,17 @@ def results_section(tables_dir: Path, relative_to: Path) -> str:
     return "\n".join(parts)
 
 
-def markers(name: str) -> tuple[str, str]:
-    """The begin and end lines of the generated block ``name``."""
-    return f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
-
-
-def check_markers(text: str, begin: str, end: str, where: Path) -> None:
-    """A DataError naming ``where`` unless ``text`` has one ``begin`` line before one ``end``."""
+def replace_block(text: str, begin: str, end: str, body: Callable[[], str], where: Path) -> str:
+    """``text`` with what lies between its one ``begin`` and one ``end`` line replaced by
+    ``body()``, which is called only once the markers are found good (else a DataError naming
+    ``where``)."""
     if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
         raise DataError(f"{where}: expected one '{begin}' line followed by one '{end}' line "
                         f"around a generated section (found {text.count(begin)} and "
                         f"{text.count(end)})")
-
-
-def replace_block(text: str, begin: str, end: str, body: str, where: Path) -> str:
-    """``text`` with what lies between its one ``begin`` and one ``end`` line replaced by ``body``."""
-    check_markers(text, begin, end, where)
     head, rest = text.split(begin)
     _, tail = rest.split(end)
-    return f"{head}{begin}\n\n{body}\n{end}{tail}"
+    return f"{head}{begin}\n\n{body()}\n{end}{tail}"
 
 
 def file_block(path: Path) -> str:
@@ -87,12 +85,13 @@ def update_readme(readme_path: str | Path, tables_dir: str | Path) -> bool:
     if not readme_path.is_file():
         raise DataError(f"{readme_path}: not found")
     text = readme_path.read_text(encoding="utf-8")
-    check_markers(text, BEGIN, END, readme_path)
-    new = replace_block(text, BEGIN, END, results_section(tables_dir, readme_path.parent), readme_path)
+    new = replace_block(text, BEGIN, END, lambda: results_section(tables_dir, readme_path.parent),
+                        readme_path)
     for name, file_name in FILE_BLOCKS:
         begin, end = markers(name)
         if begin in new or end in new:
-            new = replace_block(new, begin, end, file_block(tables_dir.parent / file_name), readme_path)
+            new = replace_block(new, begin, end, lambda: file_block(tables_dir.parent / file_name),
+                                readme_path)
     if new == text:
         return False
     with atomic_path(readme_path) as tmp:

@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from shapepose import cli
 from shapepose.compose import compose_params
 from shapepose.data.instances import PRED_ROTATION_COLUMNS
 
@@ -82,16 +83,26 @@ def _predict(root: Path, *args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_predict_agrees_with_evaluate(smoke: Path, tmp_path: Path) -> None:
+    """`shapepose predict` on four test objects at once (their images on the command line, their
+    boxes in a --boxes file) gives the shapes and rotations `evaluate` wrote for them."""
     pred = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").head(4)
-    for _, row in pred.iterrows():
-        run = _predict(smoke, f"data/synth/{row.image_path}", "--box",
-                       f"{row.x1},{row.y1},{row.x2},{row.y2}", "--model", "models/regressor/full-b32",
-                       "--out", str(tmp_path))
-        assert run.returncode == 0, run.stderr
-        (out,) = json.loads(run.stdout)
+    boxes: dict[str, list[list[int]]] = {}
+    for row in pred.itertuples():
+        boxes.setdefault(f"data/synth/{row.image_path}", []).append([row.x1, row.y1, row.x2, row.y2])
+    boxes_file = tmp_path / "boxes.json"
+    boxes_file.write_text(json.dumps(boxes))
+    run = _predict(smoke, *boxes, "--boxes", str(boxes_file), "--model", "models/regressor/full-b32",
+                   "--out", str(tmp_path))
+    assert run.returncode == 0, run.stderr
+    results = json.loads(run.stdout)
+    expected = {(f"data/synth/{row.image_path}", (float(row.x1), float(row.y1), float(row.x2),
+                                                   float(row.y2))): row for _, row in pred.iterrows()}
+    assert len(results) == len(expected)
+    for out in results:
+        row = expected[(out["image"], tuple(float(v) for v in out["box"]))]
         assert out["shape"]["shape_id"] == row.pred_shape_id
-        expected = row[PRED_ROTATION_COLUMNS].to_numpy(float).reshape(3, 3)
-        assert np.allclose(out["rotation"], expected, atol=1e-4)
+        assert np.allclose(out["rotation"], row[PRED_ROTATION_COLUMNS].to_numpy(float).reshape(3, 3),
+                           atol=1e-4)
         assert Path(out["mesh"]).is_file()
 
 
@@ -122,7 +133,10 @@ def test_predict_overlay_matches_the_rendered_prediction(smoke: Path, tmp_path: 
 
 
 @pytest.mark.slow
-def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path) -> None:
+def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """Each bad input ends `shapepose predict` with exit status 2 and one line naming what is wrong
+    (run in this process: the console script's own exit path is covered by the tests above)."""
     row = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").iloc[0]
     image = f"data/synth/{row.image_path}"
     model = ["--model", "models/regressor/full-b32", "--out", str(tmp_path)]
@@ -141,10 +155,13 @@ def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path) -> None:
         "another CAD database": [image, "--box", "0,0,5,5", "--model", str(foreign)],
         "no such file": [str(tmp_path / "missing.jpg"), "--box", "0,0,5,5", *model],
     }
+    monkeypatch.chdir(smoke)
     for needle, args in cases.items():
-        run = _predict(smoke, *args)
-        assert run.returncode == 2, (needle, run.stderr)
-        assert needle in run.stderr and "Traceback" not in run.stderr, (needle, run.stderr)
+        with pytest.raises(SystemExit) as stop:
+            cli.main(["predict", *args])
+        stderr = capsys.readouterr().err
+        assert stop.value.code == 2, (needle, stderr)
+        assert needle in stderr and len(stderr.strip().splitlines()) == 1, (needle, stderr)
 
 
 # One stage of every kind, forced to run again in a copy of the smoke project: every byte DVC and git

@@ -1,6 +1,7 @@
 """Online voxel rotation: the point-scatter VolumeRotator against trilinear / nearest
 ``grid_sample`` of the canonical grid, in volumes/s and fidelity (IoU against voxelizing the rotated
-mesh directly), and both against the embedding network's training step (fp32 and bf16).
+mesh directly), and both against the embedding network's training step (fp32 and bf16) and
+forward pass, each in the contiguous and the channels-last 3D memory layout.
 
 Run: ``.venv/bin/python benchmarks/bench_voxel_rotation.py [--batches 10] [--threads 2]``.
 Uses the SynthPascal CAD database (built in memory, no pipeline run needed).
@@ -36,6 +37,10 @@ def grid_sample_rotate(grids: torch.Tensor, ids: torch.Tensor, R: torch.Tensor,
     grid = src.flip(-1).view(len(ids), D, D, D, 3)  # grid_sample wants (x=W, y=H, z=D) = (iz, iy, ix)
     out = F.grid_sample(grids[ids], grid, mode=mode, align_corners=False)
     return (out > 0.5).float()
+
+
+# The memory layouts of the 3D convolutions: the stages run the first.
+LAYOUTS = {"contiguous": torch.contiguous_format, "channels_last_3d": torch.channels_last_3d}
 
 
 def rate(fn, batches: int, batch: int) -> float:
@@ -89,27 +94,36 @@ def main() -> None:
 
     bins = rotation_bins(32, "hopf")
     codec = RotationCodec(bins)
-    volume = rotator(ids, R).contiguous(memory_format=torch.channels_last_3d)
+    volume = rotator(ids, R)
     labels, deltas = codec.encode(R)
-    print(f"\n{'training step (batch %d)' % args.batch:32s} {'volumes/s':>10s} {'rotation share':>15s}")
-    for label, dtype in (("fp32", None), ("bf16 autocast", torch.bfloat16)):
-        torch.manual_seed(0)
-        net = EmbeddingNet("disentangled", len(meshes), 32).to(memory_format=torch.channels_last_3d)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    scatter = rates["point scatter (VolumeRotator)"]
+    print(f"\n{'embedding network (batch %d)' % args.batch:46s} {'volumes/s':>10s} {'rotation share':>15s}")
+    for layout, memory_format in LAYOUTS.items():
+        for label, dtype in (("fp32", None), ("bf16 autocast", torch.bfloat16)):
+            torch.manual_seed(0)
+            net = EmbeddingNet("disentangled", len(meshes), 32, dropout=False).to(  # as the cpu profile
+                memory_format=memory_format)
+            x = volume.contiguous(memory_format=memory_format)
+            opt = torch.optim.Adam(net.parameters(), lr=1e-4)
 
-        def step() -> None:
-            with autocast(torch.device("cpu"), dtype):
-                out = net(volume)
-            loss = (shape_loss(out["shape_logits"], ids) + rotation_bin_loss(out["bin_logits"], labels)
-                    + rotation_delta_loss(out["sixd"], deltas, labels))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+            def step() -> None:
+                with autocast(torch.device("cpu"), dtype):
+                    out = net(x)
+                loss = (shape_loss(out["shape_logits"], ids) + rotation_bin_loss(out["bin_logits"], labels)
+                        + rotation_delta_loss(out["sixd"], deltas, labels))
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
 
-        step_rate = rate(step, args.batches, args.batch)
-        share = step_rate / rates["point scatter (VolumeRotator)"]
-        print(f"{label:32s} {step_rate:10.0f} {share:14.1%}")
-    print("\nrotation share = time to rotate a batch (point scatter) / time of one training step")
+            step_rate = rate(step, args.batches, args.batch)
+            print(f"{'training step, ' + label + ', ' + layout:46s} {step_rate:10.0f} "
+                  f"{step_rate / scatter:14.1%}")
+        net.eval()
+        with torch.no_grad():
+            forward_rate = rate(lambda: net(x), args.batches, args.batch)
+        print(f"{'forward (eval, fp32), ' + layout:46s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
+    print("\nrotation share = time to rotate a batch (point scatter) / time of one step; "
+          "train_embedding and embed_targets run the contiguous layout")
 
 
 if __name__ == "__main__":

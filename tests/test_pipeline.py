@@ -86,7 +86,7 @@ def test_predict_agrees_with_evaluate(smoke: Path, tmp_path: Path) -> None:
     """`shapepose predict` on four test objects at once (their images on the command line, their
     boxes in a --boxes file) gives the shapes and rotations `evaluate` wrote for them."""
     pred = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").head(4)
-    boxes: dict[str, list[list[int]]] = {}
+    boxes: dict[str, list[list[float]]] = {}
     for row in pred.itertuples():
         boxes.setdefault(f"data/synth/{row.image_path}", []).append([row.x1, row.y1, row.x2, row.y2])
     boxes_file = tmp_path / "boxes.json"
@@ -135,8 +135,9 @@ def test_predict_overlay_matches_the_rendered_prediction(smoke: Path, tmp_path: 
 @pytest.mark.slow
 def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                    capsys: pytest.CaptureFixture[str]) -> None:
-    """Each bad input ends `shapepose predict` with exit status 2 and one line naming what is wrong
-    (run in this process: the console script's own exit path is covered by the tests above)."""
+    """Each bad input ends `shapepose predict` with exit status 2 and one line naming what is wrong.
+    Run in this process through `cli.main`, which the console script calls (the tests above run
+    the console script itself): six processes would cost half a minute of the pipeline's file."""
     row = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").iloc[0]
     image = f"data/synth/{row.image_path}"
     model = ["--model", "models/regressor/full-b32", "--out", str(tmp_path)]

@@ -6,10 +6,15 @@ STAMP := $(VENV)/.installed-stamp
 
 .PHONY: setup repro test bench gpu-check params clean-venv readme sweep-large
 
+# pip byte-compiles what it installs on one core; compileall does it on all of them (about half a
+# minute less on 2 cores). Like pip, it passes over the few files it cannot compile (torch ships
+# some in newer Python syntax), hence the `|| true`. The byte-code matters where
+# PYTHONDONTWRITEBYTECODE is set: no import would then cache it, and every stage would pay it.
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet --no-compile -e ".[dev]"
+	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -19,9 +24,10 @@ repro: setup
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
 	$(PY) -m shapepose.reporting.readme README.md reports/tables
 
-# One pytest worker per core; each test file stays on one worker (module fixtures run once).
+# One pytest worker per core; each test file stays on one worker (module fixtures run once); the
+# slowest tests are listed at the end, to see what sets the suite's pace.
 test: setup
-	$(VENV)/bin/pytest -q -n auto --dist loadfile
+	$(VENV)/bin/pytest -q -n auto --dist loadfile --durations=15
 
 bench: setup
 	$(PY) -m benchmarks

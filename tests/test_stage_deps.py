@@ -8,6 +8,8 @@ a stage that lists a file it does not import reruns for nothing. The import grap
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -84,3 +86,22 @@ def test_the_graph_reader_sees_lazy_and_package_imports(tmp_path: Path) -> None:
 def test_exemptions_are_real_files() -> None:
     for path in EXEMPT:
         assert (ROOT / path).is_file(), path
+
+
+def test_byte_code_beside_the_sources_stales_no_stage() -> None:
+    """Python writes ``__pycache__`` into every source folder it imports from (unless
+    PYTHONDONTWRITEBYTECODE is set); inside a folder dep that would change the folder's hash and
+    call the stage modified. DVC must ignore it (``.dvcignore``), and nothing else there."""
+    folders = sorted({dep for stage in STAGES.values() for dep in stage["deps"]
+                      if dep.startswith("src/") and (ROOT / dep).is_dir()})
+    assert folders, "no folder deps left: this test guards nothing"
+    byte_code = [f"{folder}/__pycache__/{module.stem}.cpython-311.pyc" for folder in folders
+                 for module in sorted((ROOT / folder).glob("*.py"))[:1]]
+    sources = [f"{folder}/{module.name}" for folder in folders
+               for module in sorted((ROOT / folder).glob("*.py"))[:1]]
+    dvc = str(Path(sys.executable).with_name("dvc"))
+    ignored = subprocess.run([dvc, "check-ignore", *byte_code], cwd=ROOT, capture_output=True,
+                             text=True)
+    assert ignored.stdout.split() == byte_code, ignored.stdout + ignored.stderr
+    kept = subprocess.run([dvc, "check-ignore", *sources], cwd=ROOT, capture_output=True, text=True)
+    assert kept.returncode == 1 and kept.stdout == "", kept.stdout

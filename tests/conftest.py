@@ -46,14 +46,9 @@ def fresh_objectnet3d(tmp_path: Path) -> fixtures_objectnet3d.Fixture:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Files with end-to-end (`slow`) tests first, the longest first, so that pytest-xdist starts
-    them at once instead of leaving one worker alone with them at the end; files that wait for the
-    smoke project (`waits_for_smoke`) last, so that the worker which takes one finds the project
-    built by the other instead of waiting idle for it."""
+    them at once instead of leaving one worker alone with them at the end."""
     slow: dict[Path, int] = {}
-    waits: set[Path] = set()
     for item in items:
         if item.get_closest_marker("slow"):
             slow[item.path] = slow.get(item.path, 0) + 1
-        if item.get_closest_marker("waits_for_smoke"):
-            waits.add(item.path)
-    items.sort(key=lambda item: (item.path in waits, -slow.get(item.path, 0)))
+    items.sort(key=lambda item: -slow.get(item.path, 0))

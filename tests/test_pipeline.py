@@ -1,10 +1,11 @@
-"""End to end: `dvc repro` of the whole pipeline on the `smoke` profile in a copy of the project
-(`tests/smoke_project.py`), every product there, and `shapepose predict` on its models. The
-identical rerun and the bad `dvc exp run -S` overrides are in `test_pipeline_rerun.py`."""
+"""End to end: `dvc repro` of the whole pipeline on the `smoke` profile in a copy of the project; an
+identical rerun that changes no byte of dvc.lock, metrics/ or reports/; `shapepose predict` on its
+models; bad parameters through `dvc exp run -S`."""
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -15,16 +16,43 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from smoke_project import DVC, ENV, smoke_project
 
 from shapepose import cli
+from shapepose.compose import compose_params
 from shapepose.data.instances import PRED_ROTATION_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+DVC = str(Path(sys.executable).with_name("dvc"))
+
+
+def _copy_project(dest: Path) -> None:
+    files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+                           cwd=ROOT, check=True, capture_output=True, text=True).stdout.split()
+    for rel in files:
+        src = ROOT / rel
+        if src.is_file() and not rel.startswith(("metrics/", "reports/", "dvc.lock")):
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+
+
+ENV = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+       "DVC_NO_ANALYTICS": "1"}
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> Path:
-    """The project after `dvc repro` on the smoke profile (shared with test_pipeline_rerun.py)."""
-    return smoke_project(tmp_path_factory, worker_id)
+def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A copy of the project after `dvc repro` on the smoke profile (run once for this module)."""
+    tmp_path = tmp_path_factory.mktemp("smoke")
+    _copy_project(tmp_path)
+    params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    git = ["git", "-c", "user.name=shapepose-test", "-c", "user.email=test@localhost"]
+    subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
+    subprocess.run(git + ["commit", "-qm", "smoke"], cwd=tmp_path, check=True)
+    run = subprocess.run([DVC, "repro"], cwd=tmp_path, env=ENV, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
+    return tmp_path
 
 
 @pytest.mark.slow
@@ -135,3 +163,77 @@ def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path, monkeypatch: pyt
         stderr = capsys.readouterr().err
         assert stop.value.code == 2, (needle, stderr)
         assert needle in stderr and len(stderr.strip().splitlines()) == 1, (needle, stderr)
+
+
+# One stage of every kind, forced to run again in a copy of the smoke project: every byte DVC and git
+# track must come out the same. A full second `dvc repro -f` would cost as much as the first;
+# synthesize and voxelize are left out here because their byte-determinism is pinned more cheaply
+# (test_synth: the same seed gives identical files; test_embedding: two projects voxelize alike).
+RERUN = ("prepare", "rotation_bins@32", "train_embedding@disentangled", "embed_targets@disentangled",
+         "train_regressor@full-b32", "evaluate@full-b32", "report")
+
+
+def _tracked_outputs(root: Path) -> dict[str, bytes]:
+    """dvc.lock and every file under metrics/ and reports/, by relative path."""
+    files = {"dvc.lock": (root / "dvc.lock").read_bytes()}
+    for folder in ("metrics", "reports"):
+        files.update({p.relative_to(root).as_posix(): p.read_bytes()
+                      for p in sorted((root / folder).rglob("*")) if p.is_file()})
+    return files
+
+
+@pytest.fixture(scope="module")
+def rerun(smoke: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A copy of the smoke project in another folder, with the RERUN stages run again (-f)."""
+    copy = tmp_path_factory.mktemp("rerun") / "project"
+    shutil.copytree(smoke, copy, symlinks=True)
+    run = subprocess.run([DVC, "repro", "-f", "-s", *RERUN], cwd=copy, env=ENV,
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
+    assert all(f"Running stage '{stage}'" in run.stdout for stage in RERUN), run.stdout[-4000:]
+    return copy
+
+
+@pytest.mark.slow
+def test_an_identical_rerun_changes_no_tracked_byte(smoke: Path, rerun: Path) -> None:
+    first, second = _tracked_outputs(smoke), _tracked_outputs(rerun)
+    assert sorted(second) == sorted(first)
+    assert [path for path in first if first[path] != second[path]] == []
+    status = subprocess.run([DVC, "status", "--json"], cwd=rerun, env=ENV, capture_output=True,
+                            text=True)
+    assert json.loads(status.stdout) == {}, status.stdout
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    """Every file DVC produces or tracks, by relative path."""
+    files = {"dvc.lock": (root / "dvc.lock").read_bytes()}
+    for folder in ("data", "models", "metrics", "reports"):
+        files.update({p.relative_to(root).as_posix(): p.read_bytes()
+                      for p in sorted((root / folder).rglob("*")) if p.is_file()})
+    return files
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("override,needles", [
+    ("regressor.epochs=many", ("params.yaml", "'regressor.epochs'")),
+    ("+regressor.learning_rate=1", ("params.yaml", "'regressor.learning_rate'")),
+    ("regressor.learning_rate=1", ("regressor.learning_rate",)),
+])
+def test_a_bad_override_through_exp_run_stops_with_one_line(rerun: Path, override: str,
+                                                            needles: tuple[str, ...]) -> None:
+    """A wrong type or an unknown key given to `dvc exp run -S`: exit status != 0, one line naming
+    params.yaml and the key (from the stage, or from Hydra before any stage runs for a key without
+    `+`), and no output changed or half-written (DVC may have removed the failing stage's outs)."""
+    before = _snapshot(rerun)
+    run = subprocess.run([DVC, "exp", "run", "-S", "profile=smoke", "-S", override], cwd=rerun,
+                         env=ENV, capture_output=True, text=True)
+    output = run.stdout + run.stderr
+    assert run.returncode != 0, output[-4000:]
+    errors = [line for line in output.splitlines() if line.startswith(("error: ", "ERROR: "))]
+    named = [line for line in errors if all(needle in line for needle in needles)]
+    assert named and "Traceback" not in output, output[-4000:]
+    after = _snapshot(rerun)
+    assert after["dvc.lock"] == before["dvc.lock"]
+    assert [path for path in after if before.get(path) != after[path]] == []
+    subprocess.run(["git", "checkout", "-q", "--", "params.yaml"], cwd=rerun, check=True)
+    subprocess.run([DVC, "checkout", "-q"], cwd=rerun, env=ENV, check=True, capture_output=True)

@@ -86,17 +86,17 @@ def test_predict_agrees_with_evaluate(smoke: Path, tmp_path: Path) -> None:
     """`shapepose predict` on four test objects at once (their images on the command line, their
     boxes in a --boxes file) gives the shapes and rotations `evaluate` wrote for them."""
     pred = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet").head(4)
-    boxes: dict[str, list[list[float]]] = {}
-    for row in pred.itertuples():
-        boxes.setdefault(f"data/synth/{row.image_path}", []).append([row.x1, row.y1, row.x2, row.y2])
+    expected = {(f"data/synth/{row.image_path}", (float(row.x1), float(row.y1), float(row.x2),
+                                                   float(row.y2))): row for _, row in pred.iterrows()}
+    boxes: dict[str, list[tuple[float, ...]]] = {}
+    for image, box in expected:
+        boxes.setdefault(image, []).append(box)
     boxes_file = tmp_path / "boxes.json"
     boxes_file.write_text(json.dumps(boxes))
     run = _predict(smoke, *boxes, "--boxes", str(boxes_file), "--model", "models/regressor/full-b32",
                    "--out", str(tmp_path))
     assert run.returncode == 0, run.stderr
     results = json.loads(run.stdout)
-    expected = {(f"data/synth/{row.image_path}", (float(row.x1), float(row.y1), float(row.x2),
-                                                   float(row.y2))): row for _, row in pred.iterrows()}
     assert len(results) == len(expected)
     for out in results:
         row = expected[(out["image"], tuple(float(v) for v in out["box"]))]

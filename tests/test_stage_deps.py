@@ -95,10 +95,10 @@ def test_byte_code_beside_the_sources_stales_no_stage() -> None:
     folders = sorted({dep for stage in STAGES.values() for dep in stage["deps"]
                       if dep.startswith("src/") and (ROOT / dep).is_dir()})
     assert folders, "no folder deps left: this test guards nothing"
-    byte_code = [f"{folder}/__pycache__/{module.stem}.cpython-311.pyc" for folder in folders
-                 for module in sorted((ROOT / folder).glob("*.py"))[:1]]
-    sources = [f"{folder}/{module.name}" for folder in folders
-               for module in sorted((ROOT / folder).glob("*.py"))[:1]]
+    modules = [min((ROOT / folder).glob("*.py")).relative_to(ROOT) for folder in folders]
+    sources = [module.as_posix() for module in modules]
+    byte_code = [(module.parent / "__pycache__" / f"{module.stem}.{sys.implementation.cache_tag}.pyc"
+                  ).as_posix() for module in modules]
     dvc = str(Path(sys.executable).with_name("dvc"))
     ignored = subprocess.run([dvc, "check-ignore", *byte_code], cwd=ROOT, capture_output=True,
                              text=True)

@@ -6,9 +6,12 @@ reporting and the command line. Within a level a module imports only from its ow
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 
-from import_graph import imported_modules, module_name, project_modules
+from import_graph import ROOT, imported_modules, module_name, project_modules
 
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories"),
@@ -53,3 +56,16 @@ def test_training_and_evaluation_do_not_lean_on_each_other() -> None:
                                  ("shapepose.evaluation", "shapepose.train")):
             if _unit(name) == other:
                 assert not [t for t in imported_modules(path) if _unit(t) == forbidden], name
+
+
+@pytest.mark.parametrize("stage", ["synthesize", "prepare", "rotation_bins", "report"])
+def test_stages_without_a_network_start_without_torch(stage: str) -> None:
+    """Importing torch costs seconds per stage run (roma's import loads torch._dynamo); the stages
+    that train or run no network must not pay it, so torch and roma are imported where they are
+    used."""
+    probe = ("import importlib.util, sys\n"
+             f"spec = importlib.util.spec_from_file_location('stage', {str(ROOT / 'stages' / stage)!r} + '.py')\n"
+             "spec.loader.exec_module(importlib.util.module_from_spec(spec))\n"
+             "print(sorted(m for m in ('torch', 'roma', 'torchvision') if m in sys.modules))")
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]", f"stages/{stage}.py imports {run.stdout.strip()}"

@@ -99,6 +99,7 @@ def blur(images: torch.Tensor, sigmas: np.ndarray) -> torch.Tensor:
     n, (c, h, w) = len(chosen), images.shape[1:]
     x = torch.arange(5, dtype=torch.float32, device=images.device) - 2
     sigma = torch.from_numpy(sigmas[chosen]).float().to(images.device)
+    # softmax of -x^2 / (2 sigma^2) over the 5 taps: each image's 1-D Gaussian, normalised to sum 1
     k1 = torch.softmax(-0.5 * (x[None] / sigma[:, None]) ** 2, dim=1)
     kernels = (k1[:, :, None] * k1[:, None, :]).repeat_interleave(c, dim=0)[:, None]
     index = torch.from_numpy(chosen).to(images.device)

@@ -11,15 +11,18 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-import torch
 
 from shapepose.data.crops import build_crop_cache
 from shapepose.data.meshes import CadModel
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.errors import DataError
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass
@@ -50,6 +53,8 @@ def cad_index(cad_dir: str | Path) -> tuple[int, str]:
 def load_prepared(prepared_dir: str | Path = "data/prepared", subset: str | None = None) -> Prepared:
     """Load the table and crop cache (of ``subset``, a subfolder, when given; the CAD index is the
     main one) and check they agree. The crops stay memory-mapped: a batch reads only its rows."""
+    import torch  # here, not at the top: `prepare` writes these files without torch
+
     prepared_dir = Path(prepared_dir)
     folder = prepared_dir if subset is None else prepared_dir / subset
     table_path, crops_path = folder / "instances.parquet", folder / "crops.npy"

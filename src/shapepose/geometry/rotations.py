@@ -12,10 +12,13 @@ Conventions (pinned by tests):
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import roma
-import torch
 from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    import torch
 
 
 def rot_z(phi: np.ndarray | float) -> np.ndarray:
@@ -73,6 +76,8 @@ def geodesic_torch(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
 
     roma's implementation avoids the infinite gradient of arccos at zero distance.
     """
+    import roma  # here, not at the top: importing roma loads torch._dynamo (seconds per stage)
+
     return roma.rotmat_geodesic_distance(R1, R2)
 
 
@@ -80,6 +85,8 @@ def sixd_to_matrix(x: torch.Tensor) -> torch.Tensor:
     """6D representation ``...x3x2`` (or flat ``...x6``, column-major pairs) to ``...x3x3``."""
     if x.shape[-1] == 6:
         x = x.reshape(*x.shape[:-1], 2, 3).transpose(-1, -2)
+    import roma  # see geodesic_torch
+
     return roma.special_gramschmidt(x)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from trimesh.exchange.binvox import load_binvox
 from shapepose.data.voxels import (VolumeRotator, iou, mesh_radius, read_binvox, voxel_centres,
                                    voxelize_mesh, voxelize_models, winding_number, write_binvox)
 from shapepose.errors import DataError
-from shapepose.geometry.rotations import random_rotations
+from shapepose.geometry.rotations import random_rotations, rot_x, rot_z
 
 D = 32
 
@@ -194,3 +195,21 @@ def test_rotator_ignores_autocast(models: list[trimesh.Trimesh]) -> None:
     plain = rotator(torch.arange(3), R)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         assert torch.equal(rotator(torch.arange(3), R), plain)
+
+
+@pytest.mark.parametrize("name,R", [("z (up)", rot_z(np.pi)), ("x", rot_x(np.pi)),
+                                    ("y", rot_z(np.pi / 2) @ rot_x(np.pi) @ rot_z(-np.pi / 2))])
+def test_the_symmetry_checks_half_turns_are_the_rotators(name: str, R: np.ndarray) -> None:
+    """``scripts/symmetry_check.py`` turns a canonical grid half a turn about an axis by reversing
+    two index axes; the online rotator, which builds Stage I's inputs, must give that very grid."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from symmetry_check import HALF_TURNS, half_turn_iou
+
+    points = np.random.default_rng(3).uniform(-0.9, 0.9, (400, 3))
+    rotator = VolumeRotator([points], resolution=16)
+    volume = rotator(torch.tensor([0]), torch.eye(3)[None])[0, 0].numpy().astype(bool)
+    turned = rotator(torch.tensor([0]), torch.as_tensor(R, dtype=torch.float32)[None])[0, 0].numpy()
+    assert np.array_equal(turned.astype(bool), np.flip(volume, axis=HALF_TURNS[name]))
+    assert half_turn_iou(volume[None], HALF_TURNS[name])[0] < 0.5  # random points: no symmetry
+    symmetric = volume | np.flip(volume, axis=HALF_TURNS[name])
+    assert half_turn_iou(symmetric[None], HALF_TURNS[name])[0] == 1.0

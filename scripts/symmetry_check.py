@@ -22,7 +22,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from shapepose.config import load_params
 from shapepose.data.voxels import VolumeRotator, iou
@@ -81,5 +80,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    with torch.no_grad():
-        main()
+    main()

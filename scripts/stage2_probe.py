@@ -9,8 +9,10 @@ ignored.
 
 Trains in `experiments/stage2_probe/<variant>/<overrides>/` (the committed `data/prepared`,
 `data/bins`, `data/targets` and `models/pretrain` linked in; its own checkpoints, model and DVCLive
-log), about as long as the variant's `train_regressor` stage. Run after `dvc repro`:
-`python scripts/stage2_probe.py [--variant full-b32] regressor.epochs=3 [...]`
+log), about as long as the variant's `train_regressor` stage. `--test` also evaluates the probe's
+model on the default test set, as the `evaluate` stage does, beside `metrics/eval/<variant>.json`:
+for information, since choosing a setting on the test set would make its figures optimistic.
+Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] regressor.epochs=3 [...]`
 """
 
 from __future__ import annotations
@@ -24,17 +26,29 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from shapepose.config import from_container, validate
+from shapepose.data.prepared import load_prepared
 from shapepose.distributed import data_parallel
 from shapepose.errors import stage_main
+from shapepose.evaluation.inference import load_regressor
+from shapepose.evaluation.protocol import evaluate_variant
+from shapepose.runtime import resolve_dtype
 from shapepose.train.regressor import train_regressor
 from target_probe import link
 
 TUNABLE = ("regressor.", "device.")
 
 
+def print_table(rows: list[tuple[str, float, float, float]]) -> None:
+    """(settings, MedErr, Acc_π/6, Top-1) rows as a Markdown table."""
+    print("| settings | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
+    for name, med_err, acc, top1 in rows:
+        print(f"| {name} | {med_err:.1f}° | {acc:.3f} | {top1:.3f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="full-b32")
+    parser.add_argument("--test", action="store_true", help="also evaluate on the default test set")
     parser.add_argument("overrides", nargs="+", metavar="KEY=VALUE")
     args = parser.parse_args()
     for override in args.overrides:
@@ -49,21 +63,30 @@ def main() -> None:
     if args.variant not in cfg.variants:
         parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")
     committed = json.loads(Path(f"metrics/train/regressor/{args.variant}/metrics.json").read_text())["val"]
+    committed_test = json.loads(Path(f"metrics/eval/{args.variant}.json").read_text())
     root = (Path("experiments/stage2_probe") / args.variant / "_".join(args.overrides)).resolve()
     for path in ("data/prepared", "data/bins", "data/targets", "models/pretrain"):
         link(root, path)
     os.chdir(root)  # checkpoints/ of the probe stay apart from the pipeline's
     start = time.perf_counter()
+    ranks = data_parallel(1, cfg.device.workers)
     probe = train_regressor(cfg, args.variant, Path("data/prepared"), Path("data/bins"),
                             Path("data/targets"), Path("models/pretrain"), Path("models") / args.variant,
-                            Path("live") / args.variant, data_parallel(1, cfg.device.workers))
+                            Path("live") / args.variant, ranks)
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
-    print("| settings | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
-    for name, figures in (("committed", committed), (" ".join(args.overrides), probe)):
-        print(f"| {name} | {figures['med_err_deg']:.1f}° | {figures['acc_pi6']:.3f} | "
-              f"{figures['top1']:.3f} |")
+    print_table([(name, f["med_err_deg"], f["acc_pi6"], f["top1"])
+                 for name, f in (("committed", committed), (" ".join(args.overrides), probe))])
+    if args.test:
+        trained = load_regressor(Path("models") / args.variant, ranks.device, cfg.retrieval.index)
+        _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
+                                      list(cfg.data.categories), cfg.regressor.batch_size,
+                                      resolve_dtype(cfg.device.precision, ranks.device), ranks.device)
+        print("\nThe default test set, class means (for information: not for choosing settings):\n")
+        print_table([(name, f["pose"]["mean"]["med_err_deg"], f["pose"]["mean"]["acc_pi6"],
+                      f["retrieval"]["mean"]["top1"])
+                     for name, f in (("committed", committed_test), (" ".join(args.overrides), metrics))])
 
 
 if __name__ == "__main__":

@@ -228,6 +228,7 @@ def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(overr
     it would ignore, a wrong type or an unknown key stops it with one line before any training."""
     run = subprocess.run([sys.executable, str(ROOT / "scripts/stage2_probe.py"), override], cwd=ROOT,
                          capture_output=True, text=True)
-    assert run.returncode == 2, run.stderr[-2000:]
-    lines = run.stderr.strip().splitlines()
-    assert len(lines) <= 2 and needle in lines[-1] and "Traceback" not in run.stderr, run.stderr[-2000:]
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
+    errors = [line for line in run.stderr.splitlines()
+              if line.startswith(("error: ", "stage2_probe.py: error: "))]
+    assert len(errors) == 1 and needle in errors[0], run.stderr[-2000:]

@@ -63,8 +63,9 @@ def test_stages_without_a_network_start_without_torch(stage: str) -> None:
     """Importing torch costs seconds per stage run (roma's import loads torch._dynamo); the stages
     that train or run no network must not pay it, so torch and roma are imported where they are
     used."""
+    script = str(ROOT / "stages" / f"{stage}.py")
     probe = ("import importlib.util, sys\n"
-             f"spec = importlib.util.spec_from_file_location('stage', {str(ROOT / 'stages' / stage)!r} + '.py')\n"
+             f"spec = importlib.util.spec_from_file_location('stage', {script!r})\n"
              "spec.loader.exec_module(importlib.util.module_from_spec(spec))\n"
              "print(sorted(m for m in ('torch', 'roma', 'torchvision') if m in sys.modules))")
     run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -27,13 +26,11 @@ from omegaconf import OmegaConf
 
 from shapepose.config import from_container, validate
 from shapepose.data.prepared import load_prepared
-from shapepose.distributed import data_parallel
 from shapepose.errors import stage_main
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.runtime import resolve_dtype
-from shapepose.train.regressor import train_regressor
-from target_probe import link
+from shapepose.runtime import resolve_dtype, select_device
+from target_probe import retrain
 
 TUNABLE = ("regressor.", "device.")
 
@@ -63,26 +60,23 @@ def main() -> None:
     if args.variant not in cfg.variants:
         parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")
     committed = json.loads(Path(f"metrics/train/regressor/{args.variant}/metrics.json").read_text())["val"]
-    committed_test = json.loads(Path(f"metrics/eval/{args.variant}.json").read_text())
+    committed_test = (json.loads(Path(f"metrics/eval/{args.variant}.json").read_text())
+                      if args.test else None)
     root = (Path("experiments/stage2_probe") / args.variant / "_".join(args.overrides)).resolve()
-    for path in ("data/prepared", "data/bins", "data/targets", "models/pretrain"):
-        link(root, path)
-    os.chdir(root)  # checkpoints/ of the probe stay apart from the pipeline's
     start = time.perf_counter()
-    ranks = data_parallel(1, cfg.device.workers)
-    probe = train_regressor(cfg, args.variant, Path("data/prepared"), Path("data/bins"),
-                            Path("data/targets"), Path("models/pretrain"), Path("models") / args.variant,
-                            Path("live") / args.variant, ranks)
+    probe = retrain(cfg, args.variant, root,
+                    ("data/prepared", "data/bins", "data/targets", "models/pretrain"))
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
     print_table([(name, f["med_err_deg"], f["acc_pi6"], f["top1"])
                  for name, f in (("committed", committed), (" ".join(args.overrides), probe))])
-    if args.test:
-        trained = load_regressor(Path("models") / args.variant, ranks.device, cfg.retrieval.index)
+    if committed_test is not None:
+        device = select_device()
+        trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index)
         _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
                                       list(cfg.data.categories), cfg.regressor.batch_size,
-                                      resolve_dtype(cfg.device.precision, ranks.device), ranks.device)
+                                      resolve_dtype(cfg.device.precision, device), device)
         print("\nThe default test set, class means (for information: not for choosing settings):\n")
         print_table([(name, f["pose"]["mean"]["med_err_deg"], f["pose"]["mean"]["acc_pi6"],
                       f["retrieval"]["mean"]["top1"])

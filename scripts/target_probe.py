@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapepose.config import load_params
+from shapepose.config import Config, load_params
 from shapepose.data.prepared import load_prepared
 from shapepose.data.targets import read_targets, write_targets
 from shapepose.distributed import data_parallel
@@ -47,6 +47,18 @@ def link(root: Path, path: str) -> None:
         (root / path).symlink_to(Path(path).resolve())
 
 
+def retrain(cfg: Config, variant: str, root: Path, linked: tuple[str, ...]) -> dict[str, float]:
+    """Train ``variant`` by ``cfg`` in ``root``, with the committed workspace's ``linked`` paths
+    linked in and its own checkpoints, model (``models/<variant>``) and DVCLive log; returns the
+    last epoch's validation figures. Leaves the working directory at ``root``."""
+    for path in linked:
+        link(root, path)
+    os.chdir(root)  # checkpoints/ of the probe stay apart from the pipeline's
+    return train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
+                           Path("models/pretrain"), Path("models") / variant, Path("live") / variant,
+                           data_parallel(1, cfg.device.workers))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="full-b32")
@@ -62,14 +74,9 @@ def main() -> None:
     committed = json.loads(Path(f"metrics/train/regressor/{args.variant}/metrics.json").read_text())["val"]
     data = load_prepared(Path("data/prepared"))
     root = args.root.resolve()
-    for path in ("data/prepared", "data/bins", "models/pretrain"):
-        link(root, path)
     invariant_targets(Path("data/targets") / embedding, root / "data/targets" / embedding,
                       data.table["shape_id"].to_numpy(np.int64), data.n_shapes)
-    os.chdir(root)  # checkpoints/ of the probe stay apart from the pipeline's
-    probe = train_regressor(cfg, args.variant, Path("data/prepared"), Path("data/bins"),
-                            Path("data/targets"), Path("models/pretrain"), Path("models") / args.variant,
-                            Path("live") / args.variant, data_parallel(1, cfg.device.workers))
+    probe = retrain(cfg, args.variant, root, ("data/prepared", "data/bins", "models/pretrain"))
     print(f"\n{args.variant}, validation rows held out of the training split (Top-1 by embedding):\n")
     print("| Stage II shape target | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
     for name, figures in (("the model in the object's pose (paper, committed)", committed),

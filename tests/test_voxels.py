@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -202,8 +202,11 @@ def test_rotator_ignores_autocast(models: list[trimesh.Trimesh]) -> None:
 def test_the_symmetry_checks_half_turns_are_the_rotators(name: str, R: np.ndarray) -> None:
     """``scripts/symmetry_check.py`` turns a canonical grid half a turn about an axis by reversing
     two index axes; the online rotator, which builds Stage I's inputs, must give that very grid."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from symmetry_check import HALF_TURNS, half_turn_iou
+    spec = importlib.util.spec_from_file_location(
+        "symmetry_check", Path(__file__).resolve().parents[1] / "scripts/symmetry_check.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    HALF_TURNS, half_turn_iou = script.HALF_TURNS, script.half_turn_iou
 
     points = np.random.default_rng(3).uniform(-0.9, 0.9, (400, 3))
     rotator = VolumeRotator([points], resolution=16)

@@ -35,7 +35,7 @@ embedding:
   batch_size: 64
   eval_samples: 2000
 pretrain:
-  epochs: 4
+  epochs: 8
   batch_size: 64
   lr: 0.002
   schedule: onecycle

@@ -123,7 +123,7 @@ def main() -> None:
             forward_rate = rate(lambda: net(x), args.batches, args.batch)
         print(f"{'forward (eval, fp32), ' + layout:46s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
     print("\nrotation share = time to rotate a batch (point scatter) / time of one step; "
-          "train_embedding and embed_targets run the contiguous layout")
+          "train_embedding and embed_targets run channels_last_3d")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,17 @@
-"""Retrain one Stage II variant with Stage II settings changed, on the committed data, Stage I
-targets and shared initialisation, and print its validation figures beside the committed run's.
+"""Retrain one Stage II variant with Stage II settings (or the shared initialisation's) changed, on
+the committed data and Stage I targets, and print its validation figures beside the committed run's.
 
 A quicker lever check than `dvc exp run -S regressor.X=...`, which retrains all seven variants (and
 then evaluates them on the test set). The overrides are `key=value` over `params.yaml`, in
-OmegaConf's dotted form, and must lie under `regressor.` or `device.` (or be `seed`): the data,
-Stage I and the shared initialisation are the committed ones, so any other key would be silently
-ignored.
+OmegaConf's dotted form, and must lie under `regressor.`, `pretrain.` or `device.` (or be `seed`):
+the data and Stage I are the committed ones, so any other key would be silently ignored.
 
 Trains in `experiments/stage2_probe/<variant>/<overrides>/` (the committed `data/prepared`,
-`data/bins`, `data/targets` and `models/pretrain` linked in; its own checkpoints, model and DVCLive
-log), about as long as the variant's `train_regressor` stage. `--test` also evaluates the probe's
+`data/bins` and `data/targets` linked in; its own checkpoints, model and DVCLive log), about as long
+as the variant's `train_regressor` stage. The committed shared initialisation `models/pretrain` is
+linked in too, unless the overrides change what `pretrain` trains (its fingerprint): the probe then
+trains one in `experiments/stage2_probe/pretrain/<fingerprint>/`, which later probes with the same
+initialisation settings reuse. `--test` also evaluates the probe's
 model on the default test set, as the `evaluate` stage does, beside `metrics/eval/<variant>.json`:
 for information, since choosing a setting on the test set would make its figures optimistic.
 Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] regressor.epochs=3 [...]`
@@ -19,20 +21,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from shapepose.config import from_container, validate
+from shapepose.config import Config, from_container, load_params, validate
 from shapepose.data.prepared import load_prepared
+from shapepose.distributed import data_parallel
 from shapepose.errors import stage_main
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.runtime import resolve_dtype, select_device
-from target_probe import retrain
+from shapepose.train.pretrain import fingerprint, pretrain_backbone
+from target_probe import link, retrain
 
-TUNABLE = ("regressor.", "device.")
+TUNABLE = ("regressor.", "pretrain.", "device.")
+LINKED = ("data/prepared", "data/bins", "data/targets")
 
 
 def print_table(rows: list[tuple[str, float, float, float]]) -> None:
@@ -40,6 +46,27 @@ def print_table(rows: list[tuple[str, float, float, float]]) -> None:
     print("| settings | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
     for name, med_err, acc, top1 in rows:
         print(f"| {name} | {med_err:.1f}° | {acc:.3f} | {top1:.3f} |")
+
+
+def shared_initialisation(cfg: Config, committed: Config) -> Path:
+    """The shared initialisation ``cfg`` trains: the committed ``models/pretrain`` when ``cfg``'s
+    pretrain fingerprint is the committed one's, else one trained (once) under
+    ``experiments/stage2_probe/pretrain/``."""
+    data = load_prepared(Path("data/prepared"))
+    digest = fingerprint(cfg, data)
+    if digest == fingerprint(committed, data):
+        return Path("models/pretrain").resolve()
+    root = (Path("experiments/stage2_probe/pretrain") / digest[:16]).resolve()
+    if not (root / "models/pretrain/meta.json").is_file():
+        link(root, "data/prepared")
+        here = Path.cwd()
+        os.chdir(root)  # its checkpoints stay apart from the pipeline's
+        try:
+            pretrain_backbone(cfg, Path("data/prepared"), Path("models/pretrain"), Path("live/pretrain"),
+                              data_parallel(1, cfg.device.workers))
+        finally:
+            os.chdir(here)
+    return root / "models/pretrain"
 
 
 def main() -> None:
@@ -52,7 +79,7 @@ def main() -> None:
         key = override.split("=", 1)[0]
         if "=" not in override or not (key.startswith(TUNABLE) or key == "seed"):
             parser.error(f"{override}: expected KEY=VALUE with KEY under {' or '.join(TUNABLE)} or "
-                         "`seed` (the data, Stage I and the shared initialisation are the committed ones)")
+                         "`seed` (the data and Stage I are the committed ones)")
     source = f"params.yaml with {' '.join(args.overrides)}"
     cfg = from_container(OmegaConf.merge(OmegaConf.load("params.yaml"),
                                          OmegaConf.from_dotlist(args.overrides)), source)
@@ -64,8 +91,12 @@ def main() -> None:
                       if args.test else None)
     root = (Path("experiments/stage2_probe") / args.variant / "_".join(args.overrides)).resolve()
     start = time.perf_counter()
-    probe = retrain(cfg, args.variant, root,
-                    ("data/prepared", "data/bins", "data/targets", "models/pretrain"))
+    pretrained = shared_initialisation(cfg, load_params())
+    (root / "models").mkdir(parents=True, exist_ok=True)
+    if (root / "models/pretrain").is_symlink():
+        (root / "models/pretrain").unlink()
+    (root / "models/pretrain").symlink_to(pretrained)
+    probe = retrain(cfg, args.variant, root, LINKED)
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")

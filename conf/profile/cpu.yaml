@@ -8,6 +8,6 @@ prepare: {crop_size: 80, crop_margin: 0.15}
 bins: {bce_reduction: sum}
 embedding: {epochs: 10, samples_per_epoch: 5000, batch_size: 64, eval_samples: 2000, eval_every: 5,
             lr: 3.0e-3, schedule: onecycle, dropout: false, database_rotations: 32}
-pretrain: {epochs: 4, batch_size: 64, lr: 2.0e-3, schedule: onecycle, weight_decay: 0.05}
+pretrain: {epochs: 8, batch_size: 64, lr: 2.0e-3, schedule: onecycle, weight_decay: 0.05}
 regressor: {backbone: resnet10s, image_size: 64, epochs: 2, batch_size: 64, lr: 2.0e-3, schedule: onecycle,
             weight_decay: 0.05, loss_weights: {embed: 10.0}}

@@ -11,8 +11,8 @@ come in pairs, one model under two independent rotations, so that every anchor h
 the batch, and the negative is the nearest vector of another model in the batch (the hardest, not
 FaceNet's semi-hard: with 32 models per batch a semi-hard negative is often missing, and the nearest
 other model is exactly the one that steals a retrieval);
-AdamW with a constant or one-cycle learning rate (:mod:`shapepose.train.schedule`). The volumes stay
-in the default memory layout: channels-last-3d was measured slower for this trunk on CPU.
+AdamW with a constant or one-cycle learning rate (:mod:`shapepose.train.schedule`). The network and
+its volumes are channels-last 3D (:data:`LAYOUT`).
 
 Reproducibility: the samples and the dropout of epoch ``e`` depend on (seed, e) only, so a run
 resumed from its checkpoint ends with the same weights as an uninterrupted one; the evaluation set is
@@ -57,6 +57,9 @@ from shapepose.train.schedule import learning_rate, make_optimizer, set_learning
 STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
 DATABASE_STREAM = 104729  # the shape database's rotations
+# The network's and its volumes' memory layout: oneDNN's 3D convolutions run channels-last about
+# 1.16x faster in training and 1.25x in the forward pass on CPU (benchmarks/bench_voxel_rotation.py).
+LAYOUT = torch.channels_last_3d
 
 
 @dataclass
@@ -111,7 +114,8 @@ def evaluation_samples(n_shapes: int, count: int, seed: int) -> tuple[torch.Tens
 
 def _volumes(rotator: VolumeRotator, ids: torch.Tensor, R: torch.Tensor,
              device: torch.device) -> torch.Tensor:
-    return rotator(ids, R).to(device).contiguous()
+    """The rotated volumes on ``device``, channels-last 3D like the network (:data:`LAYOUT`)."""
+    return rotator(ids, R).to(device).contiguous(memory_format=LAYOUT)
 
 
 @torch.no_grad()
@@ -277,7 +281,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     n_shapes, device = rotator.n_shapes, ranks.device
     torch.manual_seed(settings.seed)
     model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim,
-                         settings.dropout, classifier=settings.shape_loss == "ce").to(device)
+                         settings.dropout, classifier=settings.shape_loss == "ce").to(device, memory_format=LAYOUT)
     optimizer = make_optimizer(model, settings.lr, settings.weight_decay)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)
@@ -363,7 +367,7 @@ def load_embedding_net(path: str | Path, device: torch.device) -> EmbeddingNet:
     if not isinstance(args, dict):
         raise DataError(f"{path}: field 'extra.constructor' missing; expected a model.pt written "
                          "by the train_embedding stage")
-    model = EmbeddingNet(**args).to(device)
+    model = EmbeddingNet(**args).to(device, memory_format=LAYOUT)
     model.load_state_dict(state["model"])
     return model.eval()
 

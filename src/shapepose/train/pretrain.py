@@ -56,7 +56,7 @@ class ShapeClassifier(nn.Module):
         return self.head(self.backbone(images))
 
 
-def _fingerprint(cfg: Config, data: Prepared) -> str:
+def fingerprint(cfg: Config, data: Prepared) -> str:
     r = cfg.regressor
     payload = {"pretrain": vars(cfg.pretrain), "seed": cfg.seed, "backbone": r.backbone,
                "image_size": r.image_size, "jitter": r.jitter, "blur_p": r.blur_p,
@@ -104,7 +104,7 @@ def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: 
         memory_format=torch.channels_last)
     optimizer = make_optimizer(model, p.lr, p.weight_decay)
     ckpt = resume_path(STAGE, "backbone")
-    fp = _fingerprint(cfg, data)
+    fp = fingerprint(cfg, data)
     resumed = try_resume(ckpt, model, optimizer, fp)
     start_epoch = int(resumed["epoch"]) if resumed else 0
     net = ranks.wrap(model)

@@ -11,9 +11,9 @@ Trains in `experiments/stage2_probe/<variant>/<overrides>/` (the committed `data
 as the variant's `train_regressor` stage. The committed shared initialisation `models/pretrain` is
 linked in too, unless the overrides change what `pretrain` trains (its fingerprint): the probe then
 trains one in `experiments/stage2_probe/pretrain/<fingerprint>/`, which later probes with the same
-initialisation settings reuse. `--test` also evaluates the probe's
-model on the default test set, as the `evaluate` stage does, beside `metrics/eval/<variant>.json`:
-for information, since choosing a setting on the test set would make its figures optimistic.
+initialisation settings reuse. `--test` also evaluates the probe's model on the default test set,
+as the `evaluate` stage does, beside `metrics/eval/<variant>.json`: for information, since
+choosing a setting on the test set would make its figures optimistic.
 Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] regressor.epochs=3 [...]`
 """
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 import typing
 from pathlib import Path
 from typing import Any
@@ -215,20 +213,3 @@ def test_data_parallel_needs_a_positive_count_and_no_batch_hard_triplet(tmp_path
         r["device"]["nproc"] = 2
         r["embedding"].update(shape_loss="triplet", batch_size=32)
     assert "'device.nproc' must be 1 with embedding.shape_loss=triplet" in _bad(tmp_path, triplet_ranks)
-
-
-@pytest.mark.parametrize("override,needle", [
-    ("synth.train_images=5", "synth.train_images=5: expected KEY=VALUE with KEY under regressor."),
-    ("regressor.epochs=many", "bad key 'regressor.epochs'"),
-    ("regressor.epoch=3", "bad key 'regressor.epoch'"),
-])
-def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(override: str,
-                                                                          needle: str) -> None:
-    """``scripts/stage2_probe.py`` trains on the committed data, Stage I and initialisation: a key
-    it would ignore, a wrong type or an unknown key stops it with one line before any training."""
-    run = subprocess.run([sys.executable, str(ROOT / "scripts/stage2_probe.py"), override], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
-    errors = [line for line in run.stderr.splitlines()
-              if line.startswith(("error: ", "stage2_probe.py: error: "))]
-    assert len(errors) == 1 and needle in errors[0], run.stderr[-2000:]

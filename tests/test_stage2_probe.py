@@ -1,0 +1,73 @@
+"""``scripts/stage2_probe.py``: the keys it takes, and the shared initialisation it trains when a
+``pretrain.`` key changes what the ``pretrain`` stage would train."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+from omegaconf import OmegaConf
+
+from fixtures_training import ROOT, write_params, write_stage_ii_inputs
+from shapepose.config import Config, from_container, load_params
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("synth.train_images=5", "synth.train_images=5: expected KEY=VALUE with KEY under regressor."),
+    ("regressor.epochs=many", "bad key 'regressor.epochs'"),
+    ("regressor.epoch=3", "bad key 'regressor.epoch'"),
+    ("pretrain.epoch=3", "bad key 'pretrain.epoch'"),
+])
+def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(override: str,
+                                                                          needle: str) -> None:
+    """The probe trains on the committed data and Stage I: a key it would ignore, a wrong type or
+    an unknown key stops it with one line before any training."""
+    run = subprocess.run([sys.executable, str(ROOT / "scripts/stage2_probe.py"), override], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
+    errors = [line for line in run.stderr.splitlines()
+              if line.startswith(("error: ", "stage2_probe.py: error: "))]
+    assert len(errors) == 1 and needle in errors[0], run.stderr[-2000:]
+
+
+def _probe(monkeypatch: pytest.MonkeyPatch) -> ModuleType:
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))  # the probe imports its sibling target_probe
+    spec = importlib.util.spec_from_file_location("stage2_probe", ROOT / "scripts/stage2_probe.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    return script
+
+
+def _with(*overrides: str) -> Config:
+    return from_container(OmegaConf.merge(OmegaConf.load("params.yaml"), OmegaConf.from_dotlist(
+        list(overrides))), "params.yaml with overrides")
+
+
+def test_a_changed_shared_initialisation_is_trained_once_and_reused(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The committed ``models/pretrain`` serves every probe whose settings leave its fingerprint
+    alone (a Stage II setting); ``pretrain.epochs`` or an augmentation setting gets an
+    initialisation of its own, trained in the probe's folder once and reused by the next probe."""
+    write_params(tmp_path, 1, {"pretrain": {"epochs": 1}})
+    write_stage_ii_inputs(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    probe = _probe(monkeypatch)
+    committed = load_params()
+    assert probe.shared_initialisation(_with("regressor.epochs=3"), committed) == (
+        tmp_path / "models/pretrain").resolve()
+
+    longer = probe.shared_initialisation(_with("pretrain.epochs=2"), committed)
+    assert longer.parent.parent.parent == (tmp_path / "experiments/stage2_probe/pretrain").resolve()
+    assert json.loads((longer / "meta.json").read_text())["epochs"] == 2
+    assert Path.cwd() == tmp_path
+    written = (longer / "backbone.pt").stat().st_mtime_ns
+    assert probe.shared_initialisation(_with("pretrain.epochs=2", "regressor.epochs=3"), committed) == longer
+    assert (longer / "backbone.pt").stat().st_mtime_ns == written
+
+    jittered = probe.shared_initialisation(_with("pretrain.epochs=2", "regressor.jitter=0.1"), committed)
+    assert jittered != longer and (jittered / "backbone.pt").is_file()

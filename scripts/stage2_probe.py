@@ -48,6 +48,14 @@ def print_table(rows: list[tuple[str, float, float, float]]) -> None:
         print(f"| {name} | {med_err:.1f}° | {acc:.3f} | {top1:.3f} |")
 
 
+def with_overrides(overrides: list[str]) -> Config:
+    """``params.yaml`` with the dotted ``overrides`` applied, validated."""
+    cfg = from_container(OmegaConf.merge(OmegaConf.load("params.yaml"), OmegaConf.from_dotlist(overrides)),
+                         f"params.yaml with {' '.join(overrides)}")
+    validate(cfg)
+    return cfg
+
+
 def shared_initialisation(cfg: Config, committed: Config) -> Path:
     """The shared initialisation ``cfg`` trains: the committed ``models/pretrain`` when ``cfg``'s
     pretrain fingerprint is the committed one's, else one trained (once) under
@@ -80,10 +88,7 @@ def main() -> None:
         if "=" not in override or not (key.startswith(TUNABLE) or key == "seed"):
             parser.error(f"{override}: expected KEY=VALUE with KEY under {' or '.join(TUNABLE)} or "
                          "`seed` (the data and Stage I are the committed ones)")
-    source = f"params.yaml with {' '.join(args.overrides)}"
-    cfg = from_container(OmegaConf.merge(OmegaConf.load("params.yaml"),
-                                         OmegaConf.from_dotlist(args.overrides)), source)
-    validate(cfg)
+    cfg = with_overrides(args.overrides)
     if args.variant not in cfg.variants:
         parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")
     committed = json.loads(Path(f"metrics/train/regressor/{args.variant}/metrics.json").read_text())["val"]
@@ -91,11 +96,7 @@ def main() -> None:
                       if args.test else None)
     root = (Path("experiments/stage2_probe") / args.variant / "_".join(args.overrides)).resolve()
     start = time.perf_counter()
-    pretrained = shared_initialisation(cfg, load_params())
-    (root / "models").mkdir(parents=True, exist_ok=True)
-    if (root / "models/pretrain").is_symlink():
-        (root / "models/pretrain").unlink()
-    (root / "models/pretrain").symlink_to(pretrained)
+    link(root, "models/pretrain", shared_initialisation(cfg, load_params()))
     probe = retrain(cfg, args.variant, root, LINKED)
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "

@@ -40,11 +40,13 @@ def invariant_targets(source: Path, destination: Path, shape_id: np.ndarray, n_s
     write_targets(destination, targets.embedding, vectors, targets.shape_db, targets.retrieval_slice)
 
 
-def link(root: Path, path: str) -> None:
-    """``root/path`` as a symbolic link to the committed workspace's ``path``."""
+def link(root: Path, path: str, source: Path | None = None) -> None:
+    """``root/path`` as a symbolic link to ``source`` (default: the committed workspace's
+    ``path``), replacing a link already there."""
     (root / path).parent.mkdir(parents=True, exist_ok=True)
-    if not (root / path).is_symlink():
-        (root / path).symlink_to(Path(path).resolve())
+    if (root / path).is_symlink():
+        (root / path).unlink()
+    (root / path).symlink_to(source if source is not None else Path(path).resolve())
 
 
 def retrain(cfg: Config, variant: str, root: Path, linked: tuple[str, ...]) -> dict[str, float]:

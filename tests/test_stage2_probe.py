@@ -3,18 +3,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
-from omegaconf import OmegaConf
 
 from fixtures_training import ROOT, write_params, write_stage_ii_inputs
-from shapepose.config import Config, from_container, load_params
+from scripts_module import load_script
+from shapepose.config import load_params
 
 
 @pytest.mark.parametrize("override,needle", [
@@ -35,19 +33,6 @@ def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(overr
     assert len(errors) == 1 and needle in errors[0], run.stderr[-2000:]
 
 
-def _probe(monkeypatch: pytest.MonkeyPatch) -> ModuleType:
-    monkeypatch.syspath_prepend(str(ROOT / "scripts"))  # the probe imports its sibling target_probe
-    spec = importlib.util.spec_from_file_location("stage2_probe", ROOT / "scripts/stage2_probe.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    return script
-
-
-def _with(*overrides: str) -> Config:
-    return from_container(OmegaConf.merge(OmegaConf.load("params.yaml"), OmegaConf.from_dotlist(
-        list(overrides))), "params.yaml with overrides")
-
-
 def test_a_changed_shared_initialisation_is_trained_once_and_reused(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The committed ``models/pretrain`` serves every probe whose settings leave its fingerprint
@@ -56,18 +41,21 @@ def test_a_changed_shared_initialisation_is_trained_once_and_reused(
     write_params(tmp_path, 1, {"pretrain": {"epochs": 1}})
     write_stage_ii_inputs(tmp_path)
     monkeypatch.chdir(tmp_path)
-    probe = _probe(monkeypatch)
+    probe = load_script("stage2_probe")
     committed = load_params()
-    assert probe.shared_initialisation(_with("regressor.epochs=3"), committed) == (
-        tmp_path / "models/pretrain").resolve()
 
-    longer = probe.shared_initialisation(_with("pretrain.epochs=2"), committed)
+    def initialisation(*overrides: str) -> Path:
+        return probe.shared_initialisation(probe.with_overrides(list(overrides)), committed)
+
+    assert initialisation("regressor.epochs=3") == (tmp_path / "models/pretrain").resolve()
+
+    longer = initialisation("pretrain.epochs=2")
     assert longer.parent.parent.parent == (tmp_path / "experiments/stage2_probe/pretrain").resolve()
     assert json.loads((longer / "meta.json").read_text())["epochs"] == 2
     assert Path.cwd() == tmp_path
     written = (longer / "backbone.pt").stat().st_mtime_ns
-    assert probe.shared_initialisation(_with("pretrain.epochs=2", "regressor.epochs=3"), committed) == longer
+    assert initialisation("pretrain.epochs=2", "regressor.epochs=3") == longer
     assert (longer / "backbone.pt").stat().st_mtime_ns == written
 
-    jittered = probe.shared_initialisation(_with("pretrain.epochs=2", "regressor.jitter=0.1"), committed)
+    jittered = initialisation("pretrain.epochs=2", "regressor.jitter=0.1")
     assert jittered != longer and (jittered / "backbone.pt").is_file()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ import torch
 import trimesh
 from trimesh.exchange.binvox import load_binvox
 
+from scripts_module import load_script
 from shapepose.data.voxels import (VolumeRotator, iou, mesh_radius, read_binvox, voxel_centres,
                                    voxelize_mesh, voxelize_models, winding_number, write_binvox)
 from shapepose.errors import DataError
@@ -202,10 +202,7 @@ def test_rotator_ignores_autocast(models: list[trimesh.Trimesh]) -> None:
 def test_the_symmetry_checks_half_turns_are_the_rotators(name: str, R: np.ndarray) -> None:
     """``scripts/symmetry_check.py`` turns a canonical grid half a turn about an axis by reversing
     two index axes; the online rotator, which builds Stage I's inputs, must give that very grid."""
-    spec = importlib.util.spec_from_file_location(
-        "symmetry_check", Path(__file__).resolve().parents[1] / "scripts/symmetry_check.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("symmetry_check")
     HALF_TURNS, half_turn_iou = script.HALF_TURNS, script.half_turn_iou
 
     points = np.random.default_rng(3).uniform(-0.9, 0.9, (400, 3))

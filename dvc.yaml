@@ -12,6 +12,7 @@ stages:
       - src/shapepose/data/matfile.py
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/rotations.py
+      - src/shapepose/parallel.py
       - src/shapepose/synth
     params:
       - seed
@@ -41,6 +42,7 @@ stages:
       - src/shapepose/data/pascal3d.py
       - src/shapepose/data/prepared.py
       - src/shapepose/geometry/rotations.py
+      - src/shapepose/parallel.py
       - ${data.root}
       - data/synth_shifted
     params:
@@ -159,6 +161,7 @@ stages:
         - src/shapepose/geometry/so3_grid.py
         - src/shapepose/losses.py
         - src/shapepose/models/embedding.py
+        - src/shapepose/parallel.py
         - src/shapepose/runtime.py
         - src/shapepose/train/embedding.py
         - src/shapepose/train/epoch_log.py
@@ -195,6 +198,7 @@ stages:
       - src/shapepose/geometry/so3_grid.py
       - src/shapepose/losses.py
       - src/shapepose/models/regression.py
+      - src/shapepose/parallel.py
       - src/shapepose/runtime.py
       - src/shapepose/train/batches.py
       - src/shapepose/train/epoch_log.py
@@ -241,6 +245,7 @@ stages:
         - src/shapepose/geometry
         - src/shapepose/losses.py
         - src/shapepose/models/regression.py
+        - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - src/shapepose/train/batches.py
@@ -291,6 +296,7 @@ stages:
         - src/shapepose/evaluation
         - src/shapepose/geometry
         - src/shapepose/models/regression.py
+        - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
         - src/shapepose/runtime.py
         - models/regressor/${key}
@@ -331,6 +337,7 @@ stages:
       - src/shapepose/geometry/camera.py
       - src/shapepose/geometry/pose_error.py
       - src/shapepose/geometry/rotations.py
+      - src/shapepose/parallel.py
       - src/shapepose/reporting/figures.py
       - src/shapepose/reporting/published.py
       - src/shapepose/reporting/tables.py

@@ -34,7 +34,8 @@ def main() -> None:
     reader = READERS[cfg.data.name]
     root, categories = cfg.data.root, cfg.data.categories
     crop = (cfg.prepare.crop_size, cfg.prepare.crop_margin)
-    table, report = reader.load_instances_with_report(root, categories)
+    workers = cfg.device.workers
+    table, report = reader.load_instances_with_report(root, categories, workers)
     models = reader.load_cad_models(root, categories)
     counts = Counter(m.category for m in models)
     reader.validate_instances(table, counts, categories, root)
@@ -44,18 +45,18 @@ def main() -> None:
                      sum(novel_removed.values()), len(novel_removed))
     shifted = cfg.data.name == "synth" and cfg.synth.shifted_images > 0
     if shifted:
-        s_table, s_report = pascal3d.load_instances_with_report(SHIFTED_ROOT, categories)
+        s_table, s_report = pascal3d.load_instances_with_report(SHIFTED_ROOT, categories, workers)
         check_same_cad(pascal3d.load_cad_models(SHIFTED_ROOT, categories), models, SHIFTED_ROOT)
         pascal3d.validate_instances(s_table, counts, categories, SHIFTED_ROOT)
     with contextlib.ExitStack() as outputs:
         table = write_split(root, table, *crop, outputs.enter_context(atomic_path(OUT_TABLE)),
-                            outputs.enter_context(atomic_path(OUT_CROPS)))
+                            outputs.enter_context(atomic_path(OUT_CROPS)), workers)
         write_cad_models(models, outputs.enter_context(atomic_path(OUT_CAD, directory=True)))
         metrics = summarize(table, report, len(models), categories, novel_removed)
         shifted_dir = outputs.enter_context(atomic_path(OUT_SHIFTED, directory=True))
         if shifted:
             s_table = write_split(SHIFTED_ROOT, s_table, *crop, shifted_dir / "instances.parquet",
-                                  shifted_dir / "crops.npy")
+                                  shifted_dir / "crops.npy", workers)
             metrics["shifted"] = summarize(s_table, s_report, len(models), categories)
         else:
             (shifted_dir / "README.txt").write_text("no appearance-shifted split: it is made by "

@@ -15,6 +15,7 @@ from fixtures_pascal3d import (PASCAL_SIZE, VOC_MAIN, Fixture, make_object, view
                                write_record)
 from scipy.spatial.transform import Rotation
 
+from shapepose.data import instances
 from shapepose.data.meshes import read_cad_models, write_cad_models
 from shapepose.data.pascal3d import (DROP_REASONS, ROTATION_COLUMNS, load_cad_models,
                                      load_instances, load_instances_with_report,
@@ -228,3 +229,11 @@ def test_validation_of_the_table(table: pd.DataFrame, pascal_fixture: Fixture) -
     with pytest.raises(DataError, match=r"n02690373_1\.mat: field 'record\.objects\(1\)\.cad_index'"):
         validate_instances(table, {"aeroplane": 2, "car": 2}, pascal_fixture.categories,
                            pascal_fixture.root)
+
+
+def test_reading_in_parallel_gives_the_same_table_and_report(pascal_fixture: Fixture, monkeypatch) -> None:
+    table, report = load_instances_with_report(pascal_fixture.root, pascal_fixture.categories)
+    monkeypatch.setattr(instances, "READ_CHUNK", 2)   # several chunks, so the pool is used
+    parallel, parallel_report = load_instances_with_report(pascal_fixture.root, pascal_fixture.categories, workers=2)
+    pd.testing.assert_frame_equal(parallel, table)
+    assert parallel_report.as_dict() == report.as_dict()

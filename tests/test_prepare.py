@@ -100,8 +100,12 @@ def test_build_crop_cache(tmp_path: Path) -> None:
         np.testing.assert_allclose(crops[row, :, :, 1], np.broadcast_to(ys[:, None], (16, 16)),
                                    atol=1)
     assert (crops[1] == 0).all()
+    threaded, threaded_boxes = build_crop_cache(tmp_path, df, 16, 0.1, workers=2)
+    assert np.array_equal(threaded, crops) and np.array_equal(threaded_boxes, boxes)
     with pytest.raises(DataError, match=r"b\.png: decoded size 40x30 differs"):
         build_crop_cache(tmp_path, df.assign(img_w=[100, 41, 100]), 16, 0.1)
+    with pytest.raises(DataError, match=r"b\.png: decoded size 40x30 differs"):
+        build_crop_cache(tmp_path, df.assign(img_w=[100, 41, 100]), 16, 0.1, workers=2)
     (tmp_path / "a.png").write_bytes(b"\x89PNG broken")
     with pytest.raises(DataError, match=r"a\.png: cannot decode"):
         build_crop_cache(tmp_path, df, 16, 0.1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from shapepose.data.pascal3d import load_instances
 from shapepose.synth.cad import KEYPOINT_NAMES, build_database, build_model, extra_deformation, model_count
 from shapepose.synth.backgrounds import (DEFAULT_KINDS, HELD_OUT_KINDS, RANDOMIZED_KINDS, background,
                                          photos)
+from shapepose.synth import mat5, writer
 from shapepose.synth.generate import generate_dataset, plan_jobs, plan_shifted_jobs
 from shapepose.synth.looks import LOOKS, PAINT_SCHEMES, paint
 from shapepose.synth.scenes import sample_viewpoint
@@ -265,6 +267,33 @@ def test_annotation_nesting_and_cad_mat(tiny) -> None:
     assert np.array_equal(first["faces"].astype(int) - 1, mesh.faces)
     assert [str(n[0]) for n in first["pnames"][0]] == list(KEYPOINT_NAMES["car"])
     assert first["left_front_light"].shape == (1, 3) and first["left_front_light"][0, 1] < 0
+
+
+def test_mat_files_are_the_bytes_savemat_writes(tmp_path: Path, monkeypatch) -> None:
+    """The MAT encoder writes, for every annotation and CAD file of a generation, what
+    scipy.io.savemat writes for the same variables (with the fixed header text)."""
+    written = []
+    real = writer.write_mat
+
+    def spy(path: Path, variables: dict) -> None:
+        written.append((path, variables))
+        real(path, variables)
+
+    monkeypatch.setattr(writer, "write_mat", spy)
+    generate_dataset(TINY, CATS, 0, tmp_path / "a", workers=1)
+    assert {p.parent.name for p, _ in written} >= {"CAD", "car_imagenet", "car_pascal"}
+    assert any(isinstance(o["viewpoint"], np.ndarray)   # an unposed (other-class) object
+               for _, v in written if "record" in v for o in v["record"]["objects"][0])
+    for path, variables in written:
+        buffer = io.BytesIO()
+        scipy.io.savemat(buffer, variables, format="5", do_compression=False, oned_as="row")
+        assert path.read_bytes() == writer.MAT_HEADER.ljust(116, b" ") + buffer.getvalue()[116:], path
+
+
+@pytest.mark.parametrize("value", [3, True, np.zeros((1, 2), np.float32), np.zeros(2, bool), {}])
+def test_mat_encoder_refuses_what_it_does_not_write(value: object) -> None:
+    with pytest.raises(TypeError, match="SynthPascal"):
+        mat5.encode({"x": value}, b"header")
 
 
 def test_official_reader_reads_the_generation(tiny) -> None:

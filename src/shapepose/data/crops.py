@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import math
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -83,7 +84,7 @@ def read_rgb(path: Path) -> np.ndarray:
 
 
 def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int, margin: float,
-                     out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     out: np.ndarray | None = None, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Crops ``(N, size, size, 3)`` uint8 RGB in table row order and their boxes ``(N, 3)``.
 
     Row ``i``'s box is ``(cx, cy, side)`` from :func:`square_boxes`; its cache pixel ``(u, v)``
@@ -94,7 +95,8 @@ def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int, margin: floa
     Each image is decoded once, however many objects it holds; an image whose decoded size differs
     from the annotated ``img_w x img_h`` is an error naming the file. ``out`` (e.g. a memory-mapped
     ``.npy`` of that shape) receives the crops instead of a new in-memory array, so that a large
-    cache is written to disk as it is made.
+    cache is written to disk as it is made. Images are decoded and cropped on ``workers`` threads
+    (OpenCV releases the GIL); every crop has its own row, so the result is the same for any number.
     """
     root = Path(root)
     boxes = square_boxes(df, margin)
@@ -103,14 +105,22 @@ def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int, margin: floa
         raise ValueError(f"crop cache: expected a uint8 array of shape {shape}, got {out.dtype} {out.shape}")
     crops = np.zeros(shape, dtype=np.uint8) if out is None else out
     groups = df.groupby("image_path", sort=True).indices
-    for image_path, rows in tqdm(groups.items(), desc="crops", unit="image", disable=None):
+    sizes = df[["img_h", "img_w"]].to_numpy()
+
+    def crop_image(item: tuple[str, np.ndarray]) -> None:
+        image_path, rows = item
         image = read_rgb(root / image_path)
-        first = df.iloc[rows[0]]
-        if image.shape[:2] != (first["img_h"], first["img_w"]):
+        height, width = (int(v) for v in sizes[rows[0]])
+        if image.shape[:2] != (height, width):
             raise DataError(f"{root / image_path}: decoded size {image.shape[1]}x{image.shape[0]} "
                             f"differs from the annotated size (fields 'img_w' x 'img_h', from "
-                            f"'record.imgsize') {first['img_w']}x{first['img_h']}")
+                            f"'record.imgsize') {width}x{height}")
         for row in rows:
             crops[row] = crop_square(image, boxes[row], size)
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        for _ in tqdm(pool.map(crop_image, groups.items()), total=len(groups), desc="crops", unit="image",
+                      disable=None):
+            pass
     log.info("cached %d crops of %dx%d from %d images", len(df), size, size, len(groups))
     return crops, boxes

@@ -19,7 +19,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import re
 
@@ -27,9 +27,11 @@ import numpy as np
 import pandas as pd
 from PIL import Image
 from scipy.io.matlab import mat_struct
+from tqdm import tqdm
 
 from shapepose.data.matfile import elements, field_of, load_mat, numbers, scalar, text
 from shapepose.errors import DataError
+from shapepose.parallel import ordered_map
 from shapepose.geometry.rotations import euler_to_matrix
 
 log = logging.getLogger(__name__)
@@ -71,6 +73,15 @@ class LoadReport:
     missing_flags: int = 0
     drops: dict[str, Counter] = field(default_factory=dict)
     fills: Counter = field(default_factory=Counter)
+
+    def add(self, other: LoadReport) -> None:
+        """Add ``other``'s counts to these (the partial reports of readers run in parallel)."""
+        for name in ("annotation_files", "other_class", "images_not_in_split", "images_without_objects",
+                     "images_missing", "boxes_clipped", "missing_flags"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        for category, counts in other.drops.items():
+            self.drops.setdefault(category, Counter()).update(counts)
+        self.fills.update(other.fills)
 
     def drop_totals(self) -> dict[str, int]:
         """Dropped objects per reason, over all categories (every reason listed, zeros included)."""
@@ -183,6 +194,25 @@ def read_objects(path: Path, report: LoadReport) -> tuple[mat_struct, list[mat_s
         report.images_without_objects += 1
         log.warning("%s: record without objects, skipped", path)
     return record, objects
+
+
+READ_CHUNK = 256   # annotation files per task of the reading pool
+Job = TypeVar("Job")
+
+
+def read_annotations(read_chunk: Callable[[list[Job]], tuple[list[dict[str, Any]], LoadReport]],
+                     jobs: Sequence[Job], report: LoadReport, workers: int) -> list[dict[str, Any]]:
+    """The rows of all annotation ``jobs``, read ``READ_CHUNK`` at a time by ``read_chunk`` (it
+    returns a chunk's rows and what reading them counted, added to ``report``) on ``workers``
+    processes, in the order of the jobs: the result does not depend on the number of workers."""
+    chunks = [list(jobs[i:i + READ_CHUNK]) for i in range(0, len(jobs), READ_CHUNK)]
+    rows: list[dict[str, Any]] = []
+    for chunk_rows, chunk_report in tqdm(ordered_map(read_chunk, chunks, workers, chunksize=1),
+                                         total=len(chunks), desc="annotations",
+                                         unit=f"x{READ_CHUNK} files", disable=None):
+        rows.extend(chunk_rows)
+        report.add(chunk_report)
+    return rows
 
 
 DropReason = Callable[[mat_struct, int], "str | None"]

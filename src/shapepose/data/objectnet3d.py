@@ -28,6 +28,7 @@ public annotations and is not read). A listed image whose file is missing is ski
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -37,12 +38,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy.io.matlab import mat_struct
-from tqdm import tqdm
 
 from shapepose.categories import OBJECTNET3D_CATEGORIES
 from shapepose.data.instances import (LoadReport, find_image, finish_table, image_size,
                                       object_rows, object_where, ordered_categories,
-                                      read_image_list, read_objects, validate_table, with_report)
+                                      read_annotations, read_image_list, read_objects, validate_table,
+                                      with_report)
 from shapepose.data.matfile import (elements, field_of, load_mat, numbers, scalar, text,
                                     variable_sizes)
 from shapepose.data.meshes import CadModel, load_off, mesh_from_struct, numbered_off_files
@@ -250,10 +251,22 @@ def _annotation_jobs(root: Path, report: LoadReport) -> list[tuple[str, Path, Pa
 
 # --- the table -----------------------------------------------------------------------------------
 
-def load_instances_with_report(root: str | Path, categories: Iterable[str] | None = None
-                               ) -> tuple[pd.DataFrame, LoadReport]:
+def _read_files(jobs: list[tuple[str, Path, Path]], root: Path, counts: dict[str, int]
+                ) -> tuple[list[dict[str, Any]], LoadReport]:
+    """The rows of some annotation files, each job (split, annotation file, list file), and what
+    reading them counted."""
+    report = LoadReport(DROP_REASONS, drops={c: Counter() for c in counts})
+    rows: list[dict[str, Any]] = []
+    for split, path, list_file in jobs:
+        rows.extend(_read_record(path, split, list_file, root, counts, report))
+    return rows, report
+
+
+def load_instances_with_report(root: str | Path, categories: Iterable[str] | None = None,
+                               workers: int = 1) -> tuple[pd.DataFrame, LoadReport]:
     """The instance table of ``categories`` (see the module doc) and what was dropped, filled
-    and skipped. Rows are sorted by category (dataset order), image id and object index."""
+    and skipped, the annotation files read on ``workers`` processes (the result does not depend
+    on how many). Rows are sorted by category (dataset order), image id and object index."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: ObjectNet3D root not found (expected a directory holding "
@@ -263,9 +276,8 @@ def load_instances_with_report(root: str | Path, categories: Iterable[str] | Non
     report = LoadReport(DROP_REASONS, drops={c: Counter() for c in wanted})
     jobs = _annotation_jobs(root, report)
     report.annotation_files = len(jobs)
-    rows: list[dict[str, Any]] = []
-    for split, path, list_file in tqdm(jobs, desc="annotations", unit="file", disable=None):
-        rows.extend(_read_record(path, split, list_file, root, counts, report))
+    rows = read_annotations(functools.partial(_read_files, root=root, counts=counts), jobs, report,
+                            workers)
     table = finish_table(rows, OBJECTNET3D_CATEGORIES, counts)
     log.info("read %d annotation files under %s: kept %d objects, ignored %d of other classes, "
              "dropped %s, filled %s, skipped %d images without their file, clipped %d boxes",

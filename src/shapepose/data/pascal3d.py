@@ -10,6 +10,7 @@ dropped and counted by reason; the truncated/occluded/difficult flags are kept a
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -19,12 +20,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy.io.matlab import mat_struct
-from tqdm import tqdm
 
 from shapepose.categories import CATEGORIES
 from shapepose.data.instances import (ROTATION_COLUMNS, LoadReport, find_image, finish_table,
                                       image_size, object_rows, object_where, ordered_categories,
-                                      read_image_list, read_objects, validate_table, with_report)
+                                      read_annotations, read_image_list, read_objects,
+                                      validate_table, with_report)
 from shapepose.data.matfile import elements, field_of, load_mat, scalar, text, variable_sizes
 from shapepose.data.meshes import CadModel, load_off, mesh_from_struct, numbered_off_files
 from shapepose.errors import DataError
@@ -243,9 +244,22 @@ def load_cad_models(root: str | Path, categories: Iterable[str] | None = None) -
 
 # --- the table -----------------------------------------------------------------------------------
 
-def load_instances_with_report(root: str | Path, categories: Iterable[str] | None = None
-                               ) -> tuple[pd.DataFrame, LoadReport]:
-    """The instance table of ``categories`` (see the module doc) and what was dropped and why.
+def _read_files(jobs: list[tuple[str, str, str, Path, Path]], root: Path, counts: dict[str, int]
+                ) -> tuple[list[dict[str, Any]], LoadReport]:
+    """The rows of some annotation files, each job (category, source, split, annotation file,
+    list file), and what reading them counted."""
+    report = LoadReport(DROP_REASONS, drops={c: Counter() for c in counts})
+    rows: list[dict[str, Any]] = []
+    for category, source, split, path, list_file in jobs:
+        rows.extend(_read_record(path, category, source, split, list_file, root, counts[category],
+                                 report))
+    return rows, report
+
+
+def load_instances_with_report(root: str | Path, categories: Iterable[str] | None = None,
+                               workers: int = 1) -> tuple[pd.DataFrame, LoadReport]:
+    """The instance table of ``categories`` (see the module doc) and what was dropped and why,
+    the annotation files read on ``workers`` processes (the result does not depend on how many).
 
     Rows are sorted by category (dataset order), source, image id and object index.
     """
@@ -255,16 +269,14 @@ def load_instances_with_report(root: str | Path, categories: Iterable[str] | Non
                         "Annotations/, Images/, Image_sets/, PASCAL/ and CAD/)")
     wanted = _categories(categories)
     counts = cad_counts(root, wanted)
-    report = LoadReport(DROP_REASONS)
-    rows: list[dict[str, Any]] = []
+    report = LoadReport(DROP_REASONS, drops={c: Counter() for c in wanted})
+    jobs = []
     for category in wanted:
-        report.drops.setdefault(category, Counter())
-        jobs = _annotation_jobs(root, category, report)
-        report.annotation_files += len(jobs)
-        for source, split, path, list_file in tqdm(jobs, desc=f"annotations {category}",
-                                                   unit="file", disable=None):
-            rows.extend(_read_record(path, category, source, split, list_file, root,
-                                     counts[category], report))
+        found = _annotation_jobs(root, category, report)
+        report.annotation_files += len(found)
+        jobs += [(category, *job) for job in found]
+    rows = read_annotations(functools.partial(_read_files, root=root, counts=counts), jobs, report,
+                            workers)
     table = finish_table(rows, CATEGORIES, counts)
     log.info("read %d annotation files under %s: kept %d objects, ignored %d of other classes, "
              "dropped %s, clipped %d boxes", report.annotation_files, root, len(table),

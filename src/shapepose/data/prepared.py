@@ -73,13 +73,13 @@ def load_prepared(prepared_dir: str | Path = "data/prepared", subset: str | None
 
 
 def write_split(root: str | Path, table: pd.DataFrame, crop_size: int, crop_margin: float,
-                table_path: Path, crops_path: Path) -> pd.DataFrame:
+                table_path: Path, crops_path: Path, workers: int = 1) -> pd.DataFrame:
     """Write a split's crop cache to ``crops_path`` (a ``.npy`` memory-mapped while it is filled, so
-    a large cache never sits in memory) and its instance table, with the crop boxes, to
-    ``table_path``; returns that table. The caller makes both paths atomic."""
+    a large cache never sits in memory; cropped on ``workers`` threads) and its instance table,
+    with the crop boxes, to ``table_path``; returns that table. The caller makes both paths atomic."""
     crops = np.lib.format.open_memmap(crops_path, mode="w+", dtype=np.uint8,
                                       shape=(len(table), crop_size, crop_size, 3))
-    _, boxes = build_crop_cache(root, table, crop_size, crop_margin, out=crops)
+    _, boxes = build_crop_cache(root, table, crop_size, crop_margin, out=crops, workers=workers)
     crops.flush()
     del crops
     table = table.assign(crop_cx=boxes[:, 0], crop_cy=boxes[:, 1], crop_side=boxes[:, 2])

@@ -14,7 +14,6 @@ same CAD models), drawn with the ``shifted`` look (``shapepose.synth.looks``).
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
 from collections import Counter
@@ -29,6 +28,7 @@ from tqdm import tqdm
 from shapepose.atomic import atomic_path
 from shapepose.config import SynthConfig
 from shapepose.data.instances import FLAG_COLUMNS, default_mask
+from shapepose.parallel import ordered_map
 from shapepose.synth import render
 from shapepose.synth.cad import CadModel, build_database
 from shapepose.synth.looks import look
@@ -191,14 +191,10 @@ def _one_thread_per_worker() -> None:
 
 
 def _results(jobs: list[Job], settings: Settings, workers: int) -> Iterator[dict]:
-    tasks = [(job, settings) for job in jobs]
-    if workers <= 1 or len(jobs) < 2 * workers:
-        yield from map(_run, tasks)
-        return
     # A forked child must not inherit a live GL context; spawn when this process already has one.
     method = "spawn" if render.has_context() else "fork"
-    with multiprocessing.get_context(method).Pool(workers, initializer=_one_thread_per_worker) as pool:
-        yield from pool.imap(_run, tasks, chunksize=max(1, min(16, len(jobs) // (8 * workers))))
+    return ordered_map(_run, [(job, settings) for job in jobs], workers, method=method,
+                       initializer=_one_thread_per_worker)
 
 
 def generate_dataset(cfg: SynthConfig, categories: list[str], seed: int, out_dir: Path,

@@ -1,26 +1,26 @@
 """Writing SynthPascal in the PASCAL3D+ release 1.1 on-disk format (``specs/pascal3d.md``).
 
-Annotations are MATLAB v5 files holding a ``record`` struct in the real nesting (scipy.io.savemat
-with a (1, N) object-field structured array of objects, spec section 7). In memory everything is
+Annotations are MATLAB v5 files holding a ``record`` struct in the real nesting (a (1, N)
+object-field structured array of objects, spec section 7), encoded by ``shapepose.synth.mat5`` into
+the bytes ``scipy.io.savemat`` would write. In memory everything is
 0-based (boxes x2/y2 exclusive, ``px``/``py`` 0-based pixels, ``cad_index`` 0-based); this module is
 the one place that converts to the file's MATLAB conventions (1-based inclusive boxes, 1-based
 ``px``/``py`` and ``cad_index``, 1-based faces in ``CAD/{cat}.mat``).
 
-savemat stamps the current time into the MAT header; the header text is replaced by a fixed one so
-that the same dataset is byte-identical on every run.
+Where savemat stamps the current time into the MAT header, a fixed text stands, so that the same
+dataset is byte-identical on every run.
 """
 
 from __future__ import annotations
 
-import io
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.io
 import trimesh
 
+from shapepose.synth import mat5
 from shapepose.synth.cad import KEYPOINT_NAMES, CadModel
 
 VOC_SUBDIR = Path("PASCAL/VOCdevkit/VOC2012/ImageSets/Main")
@@ -91,7 +91,7 @@ def _anchors(obj: ObjectAnnotation) -> dict | np.ndarray:
 
 def annotation_record(filename: str, folder: str, width: int, height: int,
                       objects: Sequence[ObjectAnnotation]) -> dict:
-    """The ``record`` struct of one image, as savemat input in the real PASCAL3D+ nesting."""
+    """The ``record`` struct of one image, in the real PASCAL3D+ nesting (as savemat input)."""
     arr = np.empty((1, len(objects)), dtype=[(name, object) for name in OBJECT_FIELDS])
     for i, obj in enumerate(objects):
         x1, y1, x2, y2 = obj.bbox
@@ -116,20 +116,16 @@ def annotation_record(filename: str, folder: str, width: int, height: int,
     }
 
 
-def savemat_deterministic(path: Path, variables: dict) -> None:
-    """scipy.io.savemat (MATLAB v5) with a fixed header text instead of the creation time."""
-    buffer = io.BytesIO()
-    scipy.io.savemat(buffer, variables, format="5", do_compression=False, oned_as="row")
-    data = bytearray(buffer.getvalue())
-    data[:116] = MAT_HEADER.ljust(116, b" ")
-    Path(path).write_bytes(bytes(data))
+def write_mat(path: Path, variables: dict) -> None:
+    """A MATLAB v5 file of ``variables``, with the fixed header text ``MAT_HEADER``."""
+    Path(path).write_bytes(mat5.encode(variables, MAT_HEADER))
 
 
 def write_annotation(path: Path, filename: str, folder: str, width: int, height: int,
                      objects: Sequence[ObjectAnnotation]) -> None:
     """``Annotations/{folder}/{id}.mat`` holding ``record``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    savemat_deterministic(path, {"record": annotation_record(filename, folder, width, height, objects)})
+    write_mat(path, {"record": annotation_record(filename, folder, width, height, objects)})
 
 
 def write_cad(root: Path, category: str, models: Sequence[CadModel]) -> None:
@@ -150,7 +146,7 @@ def write_cad(root: Path, category: str, models: Sequence[CadModel]) -> None:
         for name in names:
             point = model.keypoints.get(name)
             arr[0, i][name] = _empty() if point is None else np.asarray(point, np.float64).reshape(1, 3)
-    savemat_deterministic(root / "CAD" / f"{category}.mat", {category: arr})
+    write_mat(root / "CAD" / f"{category}.mat", {category: arr})
 
 
 def write_lines(path: Path, lines: Iterable[str]) -> None:

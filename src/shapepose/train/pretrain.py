@@ -57,6 +57,9 @@ class ShapeClassifier(nn.Module):
 
 
 def fingerprint(cfg: Config, data: Prepared) -> str:
+    """SHA-256 of everything a shared initialisation's weights depend on: its own settings, the
+    seed, the Stage II input settings it trains under, and the data it sees. Two runs with the same
+    fingerprint train the same initialisation, so a checkpoint with it can be reused."""
     r = cfg.regressor
     payload = {"pretrain": vars(cfg.pretrain), "seed": cfg.seed, "backbone": r.backbone,
                "image_size": r.image_size, "jitter": r.jitter, "blur_p": r.blur_p,

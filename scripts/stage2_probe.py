@@ -4,7 +4,8 @@ the committed data and Stage I targets, and print its validation figures beside 
 A quicker lever check than `dvc exp run -S regressor.X=...`, which retrains all seven variants (and
 then evaluates them on the test set). The overrides are `key=value` over `params.yaml`, in
 OmegaConf's dotted form, and must lie under `regressor.`, `pretrain.` or `device.` (or be `seed`):
-the data and Stage I are the committed ones, so any other key would be silently ignored.
+the data and Stage I are the committed ones, so any other key would be silently ignored; and
+`device.nproc` only as 1, since the probe trains in one process.
 
 Trains in `experiments/stage2_probe/<variant>/<overrides>/` (the committed `data/prepared`,
 `data/bins` and `data/targets` linked in; its own checkpoints, model and DVCLive log), about as long
@@ -88,6 +89,9 @@ def main() -> None:
         if "=" not in override or not (key.startswith(TUNABLE) or key == "seed"):
             parser.error(f"{override}: expected KEY=VALUE with KEY under {' or '.join(TUNABLE)} or "
                          "`seed` (the data and Stage I are the committed ones)")
+        if key == "device.nproc" and override.split("=", 1)[1].strip() != "1":
+            parser.error(f"{override}: the probe trains in one process; for data-parallel ranks run "
+                         "`dvc exp run -S device.nproc=N` (or torchrun on stages/train_regressor.py)")
     cfg = with_overrides(args.overrides)
     if args.variant not in cfg.variants:
         parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")

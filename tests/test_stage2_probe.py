@@ -20,6 +20,7 @@ from shapepose.config import load_params
     ("regressor.epochs=many", "bad key 'regressor.epochs'"),
     ("regressor.epoch=3", "bad key 'regressor.epoch'"),
     ("pretrain.epoch=3", "bad key 'pretrain.epoch'"),
+    ("device.nproc=2", "device.nproc=2: the probe trains in one process"),
 ])
 def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(override: str,
                                                                           needle: str) -> None:

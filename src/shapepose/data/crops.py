@@ -118,9 +118,12 @@ def build_crop_cache(root: str | Path, df: pd.DataFrame, size: int, margin: floa
         for row in rows:
             crops[row] = crop_square(image, boxes[row], size)
 
-    with ThreadPoolExecutor(max(1, workers)) as pool:
+    pool = ThreadPoolExecutor(max(1, workers))
+    try:
         for _ in tqdm(pool.map(crop_image, groups.items()), total=len(groups), desc="crops", unit="image",
                       disable=None):
             pass
+    finally:  # on a bad image, the images not yet begun are not decoded before the error shows
+        pool.shutdown(cancel_futures=True)
     log.info("cached %d crops of %dx%d from %d images", len(df), size, size, len(groups))
     return crops, boxes

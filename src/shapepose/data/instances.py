@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -31,8 +31,8 @@ from tqdm import tqdm
 
 from shapepose.data.matfile import elements, field_of, load_mat, numbers, scalar, text
 from shapepose.errors import DataError
-from shapepose.parallel import ordered_map
 from shapepose.geometry.rotations import euler_to_matrix
+from shapepose.parallel import ordered_map
 
 log = logging.getLogger(__name__)
 
@@ -75,13 +75,17 @@ class LoadReport:
     fills: Counter = field(default_factory=Counter)
 
     def add(self, other: LoadReport) -> None:
-        """Add ``other``'s counts to these (the partial reports of readers run in parallel)."""
-        for name in ("annotation_files", "other_class", "images_not_in_split", "images_without_objects",
-                     "images_missing", "boxes_clipped", "missing_flags"):
-            setattr(self, name, getattr(self, name) + getattr(other, name))
-        for category, counts in other.drops.items():
-            self.drops.setdefault(category, Counter()).update(counts)
-        self.fills.update(other.fills)
+        """Add ``other``'s counts to these (the partial reports of readers run in parallel): every
+        integer field, every Counter, and the drops of every category."""
+        for item in fields(self):
+            mine, theirs = getattr(self, item.name), getattr(other, item.name)
+            if isinstance(mine, int):
+                setattr(self, item.name, mine + theirs)
+            elif isinstance(mine, Counter):
+                mine.update(theirs)
+            elif item.name == "drops":
+                for category, counts in theirs.items():
+                    mine.setdefault(category, Counter()).update(counts)
 
     def drop_totals(self) -> dict[str, int]:
         """Dropped objects per reason, over all categories (every reason listed, zeros included)."""

@@ -12,13 +12,12 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
-from instance_checks import assert_row_is_the_annotation
+from instance_checks import assert_parallel_reading_is_serial_reading, assert_row_is_the_annotation
 from fixtures_objectnet3d import (SIZE, Cell, Fixture, cad_struct_array, make_object,
                                   viewpoint, write_mat73, write_record)
 from omegaconf import OmegaConf
 
 from shapepose.compose import compose_params
-from shapepose.data import instances
 from shapepose.data.instances import ROTATION_COLUMNS, hold_out_categories
 from shapepose.data.meshes import read_cad_models
 from shapepose.data.objectnet3d import (DROP_REASONS, load_cad_models, load_instances,
@@ -288,8 +287,5 @@ def test_prepare_stage_holds_novel_categories_out(objectnet3d_fixture: Fixture,
 
 
 def test_reading_in_parallel_gives_the_same_table_and_report(objectnet3d_fixture: Fixture, monkeypatch) -> None:
-    table, report = load_instances_with_report(objectnet3d_fixture.root, objectnet3d_fixture.categories)
-    monkeypatch.setattr(instances, "READ_CHUNK", 2)   # several chunks, so the pool is used
-    parallel, parallel_report = load_instances_with_report(objectnet3d_fixture.root, objectnet3d_fixture.categories, workers=2)
-    pd.testing.assert_frame_equal(parallel, table)
-    assert parallel_report.as_dict() == report.as_dict()
+    assert_parallel_reading_is_serial_reading(load_instances_with_report, objectnet3d_fixture.root,
+                                              objectnet3d_fixture.categories, monkeypatch)

@@ -10,12 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.io
-from instance_checks import assert_row_is_the_annotation
+from instance_checks import assert_parallel_reading_is_serial_reading, assert_row_is_the_annotation
 from fixtures_pascal3d import (PASCAL_SIZE, VOC_MAIN, Fixture, make_object, viewpoint,
                                write_record)
 from scipy.spatial.transform import Rotation
 
-from shapepose.data import instances
 from shapepose.data.meshes import read_cad_models, write_cad_models
 from shapepose.data.pascal3d import (DROP_REASONS, ROTATION_COLUMNS, load_cad_models,
                                      load_instances, load_instances_with_report,
@@ -232,8 +231,5 @@ def test_validation_of_the_table(table: pd.DataFrame, pascal_fixture: Fixture) -
 
 
 def test_reading_in_parallel_gives_the_same_table_and_report(pascal_fixture: Fixture, monkeypatch) -> None:
-    table, report = load_instances_with_report(pascal_fixture.root, pascal_fixture.categories)
-    monkeypatch.setattr(instances, "READ_CHUNK", 2)   # several chunks, so the pool is used
-    parallel, parallel_report = load_instances_with_report(pascal_fixture.root, pascal_fixture.categories, workers=2)
-    pd.testing.assert_frame_equal(parallel, table)
-    assert parallel_report.as_dict() == report.as_dict()
+    assert_parallel_reading_is_serial_reading(load_instances_with_report, pascal_fixture.root,
+                                              pascal_fixture.categories, monkeypatch)

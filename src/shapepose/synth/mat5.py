@@ -1,8 +1,8 @@
 """MATLAB v5 encoding of the values SynthPascal writes, byte for byte what ``scipy.io.savemat``
 writes for them (``format="5"``, no compression, ``oned_as="row"``).
 
-Why not savemat itself: it walks every element in Python through several layers (about 5 ms for
-one image's ``record``, 27% of synthesis in ``benchmarks/bench_synthesize.py``), while the
+Why not savemat itself: it walks every element in Python through several layers (writing took
+27% of synthesis in ``benchmarks/bench_synthesize.py``), while the
 annotations need five kinds of value only. This encoder writes those kinds, and refuses any other
 with a TypeError instead of guessing: dicts (1x1 structs, fields in insertion order), structured
 object arrays (struct arrays), other object arrays (cells), ``str`` (char rows), Python and NumPy

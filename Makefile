@@ -19,9 +19,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# The stages run `python ...`: the virtual environment's bin goes first on PATH.
+# `dvc repro`, with independent stages run JOBS at a time (scripts/repro.py: the same bytes as a
+# serial run; its stages' logs go to logs/repro/). It stops before any stage where params.yaml asks
+# for bf16 on a CPU without bf16 instructions; REPRO_FLAGS=--allow-emulated-bf16 runs anyway.
+JOBS ?= 2
+REPRO_FLAGS ?=
 repro: setup
-	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
+	$(PY) scripts/repro.py --jobs $(JOBS) $(REPRO_FLAGS)
 	$(PY) -m shapepose.reporting.readme README.md reports/tables
 
 # One pytest worker per core; each test file stays on one worker (module fixtures run once); the

@@ -111,7 +111,7 @@ def main() -> None:
     print(f"row selection (twice per batch, {rows} rows): whole table {before:.2f} ms, numeric "
           f"columns {after:.2f} ms (x{before / after:.1f})")
 
-    step = ms_per_call(network_step("resnet10s", size, n), repeats=10)
+    step = ms_per_call(network_step("resnet10s", size, n, torch.bfloat16), repeats=10)
     made_before, made_after = (sum(p[i] for p in parts) for i in (0, 1))
     print(f"batch making against a resnet10s training step ({step:.0f} ms): before {made_before:.1f} ms "
           f"({made_before / (made_before + step):.0%} of step + batch), after {made_after:.1f} ms "

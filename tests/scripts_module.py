@@ -15,6 +15,7 @@ def load_script(name: str) -> ModuleType:
     that it can import its sibling scripts as it does when run."""
     spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module      # dataclasses look their module up while it loads
     sys.path.insert(0, str(SCRIPTS))
     try:
         spec.loader.exec_module(module)

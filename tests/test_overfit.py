@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import torch
 
+from fixtures_training import PRECISION
 from shapepose.compose import compose_params
 from shapepose.config import from_container
 from shapepose.data.meshes import write_cad_models
@@ -30,6 +31,7 @@ from shapepose.geometry.rotations import geodesic_deg, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
+from shapepose.runtime import autocast, resolve_dtype
 from shapepose.synth.cad import build_model
 from shapepose.synth.generate import generate_dataset
 from shapepose.train.batches import ImageMaker
@@ -46,7 +48,7 @@ def _config(overrides: dict) -> object:
     params["synth"].update(train_images=130, test_images=8, width=128, height=96, shifted_images=0)
     params["variants"] = {"noemb-b32": {"embedding": "none", "bins": 32}}
     params["report"] = {"qualitative_variant": "noemb-b32"}
-    params["device"] = {"precision": "bf16", "workers": 1, "nproc": 1}
+    params["device"] = {"precision": PRECISION, "workers": 1, "nproc": 1}
     for section, values in overrides.items():
         params[section].update(values)
     return from_container(params)
@@ -83,7 +85,8 @@ def test_the_regressor_fits_the_pose_of_its_training_objects(overfitted: dict) -
     assert len(rows) >= 180
     trained = load_regressor(overfitted["model"], torch.device("cpu"))
     make = ImageMaker(data, trained.image_size, 0.0, 0.0, torch.device("cpu"))
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+    cpu = torch.device("cpu")
+    with torch.no_grad(), autocast(cpu, resolve_dtype(PRECISION, cpu)):
         pred = decode(trained.model(make(rows, None)[0]), trained.decoder)
     err = geodesic_deg(pred["rotation"].double().numpy(), data.rotations(rows))
     assert np.median(err) < 5.0, np.percentile(err, [50, 90])

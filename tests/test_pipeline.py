@@ -1,5 +1,6 @@
-"""End to end: `dvc repro` of the whole pipeline on the `smoke` profile in a copy of the project; an
-identical rerun that changes no byte of dvc.lock, metrics/ or reports/; `shapepose predict` on its
+"""End to end: the whole pipeline on the `smoke` profile in a copy of the project, run as `make repro`
+runs it (`scripts/repro.py`, two stages at a time); a serial `dvc repro` of some stages again that
+changes no byte of dvc.lock, metrics/ or reports/; `shapepose predict` on its
 models; bad parameters through `dvc exp run -S`."""
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from fixtures_training import PRECISION
 from shapepose import cli
 from shapepose.compose import compose_params
 from shapepose.data.instances import PRED_ROTATION_COLUMNS
@@ -44,13 +46,14 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A copy of the project after `dvc repro` on the smoke profile (run once for this module)."""
     tmp_path = tmp_path_factory.mktemp("smoke")
     _copy_project(tmp_path)
-    params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
+    params = compose_params(["profile=smoke", f"device.precision={PRECISION}"], conf_dir=ROOT / "conf")
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = ["git", "-c", "user.name=shapepose-test", "-c", "user.email=test@localhost"]
     subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)
     subprocess.run(git + ["add", "-A"], cwd=tmp_path, check=True)
     subprocess.run(git + ["commit", "-qm", "smoke"], cwd=tmp_path, check=True)
-    run = subprocess.run([DVC, "repro"], cwd=tmp_path, env=ENV, capture_output=True, text=True)
+    run = subprocess.run([sys.executable, "scripts/repro.py", "--jobs", "2"], cwd=tmp_path, env=ENV,
+                         capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-4000:]
     return tmp_path
 

@@ -2,7 +2,7 @@
 
 Timings differ between identical runs, so they are written to ``logs/timing/<stage>/<name>.json``
 (git-ignored, no DVC out) instead of the metrics and plots: an identical rerun then leaves
-``dvc.lock``, ``metrics/`` and ``reports/`` byte for byte unchanged. ``scripts/timed_repro.py``
+``dvc.lock``, ``metrics/`` and ``reports/`` byte for byte unchanged. ``scripts/repro.py --out``
 reads them into the stage-time table.
 """
 

@@ -4,7 +4,7 @@
 ``<!-- results:begin -->`` and ``<!-- results:end -->`` with the Markdown tables and links to the
 main figures, and the text between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` with
 ``reports/`` files for each of :data:`FILE_BLOCKS` whose markers the README has (the per-stage wall
-times of ``scripts/timed_repro.py``, the claims of ``scripts/seed_sweep.py``), so that no figure
+times of ``scripts/repro.py``, the claims of ``scripts/seed_sweep.py``), so that no figure
 is pasted by hand. Running it twice gives the same file.
 """
 

@@ -1,0 +1,245 @@
+"""`dvc repro` with independent stages run side by side, each timed.
+
+`python scripts/repro.py [--jobs 2] [--force] [--out reports/stage_times.md] [--logs logs/repro]`
+
+One `dvc repro` runs its stages one after another. DVC's documented way to run independent stages at
+once is several `dvc repro` processes (https://dvc.org/doc/command-reference/repro, "Parallel stage
+execution"); this script schedules them. It reads the pipeline's graph and the stale stages (`dvc
+status`), then runs every stale stage and every stage downstream of one as `dvc --wait-for-lock repro
+--single-item <stage>`, up to ``--jobs`` at a time, each once all its upstream stages have finished,
+those with the most stages downstream first. DVC decides as in a serial `dvc repro` whether a stage
+downstream of a re-run one runs again (its dependencies' hashes), and writes `dvc.lock` under its
+repository lock.
+
+Every stage keeps its own thread count (``device.workers``), so the bytes it writes are those of a
+serial run: the CPU kernels split their sums by thread count, and a stage run on fewer threads
+would not reproduce `dvc.lock`. Stages that run at once share the cores; their OpenMP threads wait
+passively (``OMP_WAIT_POLICY=PASSIVE``), so that an idle thread of one stage does not spin on a core
+the other needs. Each stage's output goes to ``--logs``/<stage>.log; ``--out`` writes the per-stage
+wall times (with the training throughput of ``logs/timing/``) and the run's wall clock as Markdown.
+
+Before anything runs it stops, with one line, where ``params.yaml`` asks for bf16 autocast on a CPU
+that has no bf16 instructions (neither AMX nor AVX512-BF16, e.g. AMD Zen 3): PyTorch then emulates
+bf16, and training runs an order of magnitude slower than in fp32. ``--allow-emulated-bf16`` runs
+anyway.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import networkx as nx
+import yaml
+from dvc.repo import Repo
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+RAN = "Running stage '"
+THROUGHPUT_UNITS = {"images_per_s": "images/s", "samples_per_s": "volumes/s"}
+
+
+@dataclass
+class Pipeline:
+    """The stages of ``dvc.yaml`` by name (edges from a stage to those that depend on it), and
+    the stale ones."""
+
+    graph: nx.DiGraph
+    stale: set[str]          # what `dvc status` reports changed
+
+    @classmethod
+    def read(cls, root: Path) -> "Pipeline":
+        """The graph and the stale stages of the DVC project at ``root``, named as `dvc repro`
+        run there names them."""
+        with contextlib.chdir(root), Repo(str(root)) as repo:
+            # DVC's edges run from a stage to the stages it depends on: reversed here.
+            graph = nx.DiGraph([(u.addressing, s.addressing) for s, u in repo.index.graph.edges])
+            graph.add_nodes_from(s.addressing for s in repo.index.graph)
+            stale = set(repo.status())
+        return cls(graph, stale)
+
+    def upstream(self, name: str) -> set[str]:
+        """The stages ``name`` depends on directly."""
+        return set(self.graph.predecessors(name))
+
+    def downstream(self, name: str) -> set[str]:
+        """Every stage that depends on ``name``, directly or not."""
+        return nx.descendants(self.graph, name)
+
+    def to_run(self, force: bool) -> list[str]:
+        """The stages to hand to DVC, in topological order: all with ``force``, else the stale ones
+        and everything downstream of them."""
+        wanted = set(self.graph) if force else self.stale.union(*map(self.downstream, self.stale))
+        return [s for s in nx.lexicographical_topological_sort(self.graph) if s in wanted]
+
+
+@dataclass
+class Job:
+    """One `dvc repro --single-item` process."""
+
+    stage: str
+    process: subprocess.Popen
+    log: Path
+    started: float
+    ended: float | None = None
+
+    def ran(self) -> bool:
+        """Whether DVC ran the stage's command (not skipped it as unchanged)."""
+        return RAN + self.stage in self.log.read_text(errors="replace")
+
+
+@dataclass
+class Scheduler:
+    """Runs a pipeline's stages ``jobs`` at a time, each after its upstream stages."""
+
+    pipeline: Pipeline
+    stages: list[str]
+    jobs: int
+    logs: Path
+    force: bool
+    root: Path = ROOT
+    t0: float = field(default_factory=time.monotonic)
+    finished: list[Job] = field(default_factory=list)
+
+    def say(self, text: str) -> None:
+        print(f"[{time.monotonic() - self.t0:7.1f} s] {text}", flush=True)
+
+    def ready(self, pending: list[str], running: dict[str, Job]) -> list[str]:
+        """Pending stages none of whose upstream stages is pending or running, most stages
+        downstream first (they hold up the most), then in topological order."""
+        blocked = set(pending) | set(running)
+        free = [s for s in pending if not (self.pipeline.upstream(s) & blocked)]
+        return sorted(free, key=lambda s: -len(self.pipeline.downstream(s)))
+
+    def start(self, stage: str) -> Job:
+        log = self.logs / f"{stage}.log"
+        env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+               "OMP_WAIT_POLICY": "PASSIVE"}
+        command = [str(BIN / "dvc"), "--wait-for-lock", "repro", "--single-item", stage]
+        with log.open("w") as out:
+            process = subprocess.Popen(command + (["--force"] if self.force else []), cwd=self.root,
+                                       env=env, stdout=out, stderr=subprocess.STDOUT)
+        self.say(f"start {stage}")
+        return Job(stage, process, log, time.monotonic())
+
+    def run(self) -> list[Job]:
+        """Run every stage; on a failure start nothing more, let the running stages end, and exit 1
+        naming the stage and its log."""
+        self.logs.mkdir(parents=True, exist_ok=True)
+        pending, running, failed = list(self.stages), {}, []
+        try:
+            while pending or running:
+                if not failed:
+                    for stage in self.ready(pending, running)[: self.jobs - len(running)]:
+                        pending.remove(stage)
+                        running[stage] = self.start(stage)
+                if not running:
+                    break
+                time.sleep(0.2)
+                for stage, job in list(running.items()):
+                    if job.process.poll() is None:
+                        continue
+                    job.ended = time.monotonic()
+                    del running[stage]
+                    self.finished.append(job)
+                    if job.process.returncode:
+                        failed.append(job)
+                        tail = job.log.read_text(errors="replace").splitlines()[-20:]
+                        self.say(f"FAILED {stage} (exit {job.process.returncode}); its log, "
+                                 f"{job.log}, ends:\n" + "\n".join(tail))
+                    else:
+                        what = "ran" if job.ran() else "unchanged"
+                        self.say(f"done  {stage}: {what} in {job.ended - job.started:.1f} s")
+        except KeyboardInterrupt:
+            for job in running.values():
+                job.process.wait()
+            raise
+        if failed:
+            sys.exit(f"repro: failed: {', '.join(j.stage for j in failed)} (logs in {self.logs}/)")
+        return self.finished
+
+
+def emulated_bf16(params: Path) -> str | None:
+    """Why the training stages would run bf16 in emulation here, or None: ``params`` asks for bf16
+    autocast (``device.precision`` bf16, or auto, which is bf16 on a CPU), no CUDA device is there,
+    and the CPU has no bf16 instructions (:func:`shapepose.hardware.cpu_has_bf16`)."""
+    precision = (yaml.safe_load(params.read_text()).get("device") or {}).get("precision", "fp32")
+    if precision == "fp32":
+        return None
+    import torch      # only here: a second or two, for a run that trains
+
+    from shapepose.hardware import cpu_has_bf16, describe_cpu
+
+    if torch.cuda.is_available() or cpu_has_bf16():
+        return None
+    return (f"{params}: device.precision is {precision}, which is bf16 autocast on this CPU, and the "
+            f"CPU ({describe_cpu()}) has no bf16 instructions (neither AMX nor AVX512-BF16): "
+            "PyTorch would emulate bf16 and train about 10x slower than in fp32 (python "
+            "benchmarks/bench_backbones.py --precision fp32, then --precision bf16). Run "
+            "`dvc exp run -S device.precision=fp32`, or pass --allow-emulated-bf16 to run as asked.")
+
+
+def throughput(timing_root: Path) -> dict[str, str]:
+    """Per stage family, the range of per-epoch training throughput in the timing log."""
+    ranges: dict[str, str] = {}
+    for stage_dir in sorted(p for p in timing_root.glob("*") if p.is_dir()):
+        for key, unit in THROUGHPUT_UNITS.items():
+            values = [v for path in sorted(stage_dir.glob("*.json"))
+                      for v in json.loads(path.read_text()).get(key, [])]
+            if values:
+                ranges[stage_dir.name] = f"{min(values):.0f} to {max(values):.0f} {unit}"
+    return ranges
+
+
+def table(times: list[tuple[str, float]], speeds: dict[str, str], wall: float, jobs: int) -> str:
+    """Markdown: per stage family the runs, their summed seconds and the training throughput; the
+    sum over the stages and the run's wall clock."""
+    families: dict[str, list[float]] = {}
+    for name, sec in times:
+        families.setdefault(name.split("@")[0], []).append(sec)
+    rows = ["| stage | runs | wall time (s) | training throughput |", "|---|---|---|---|"]
+    rows += [f"| `{fam}` | {len(v)} | {sum(v):.0f} | {speeds.get(fam, '')} |"
+             for fam, v in families.items()]
+    rows.append(f"| all stages | {len(times)} | {sum(s for _, s in times):.0f} | |")
+    rows.append(f"| **wall clock**, {jobs} at a time | | **{wall:.0f}** | |")
+    return "\n".join(rows) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", type=int, default=2, help="stages at once (default 2)")
+    parser.add_argument("--force", action="store_true", help="run every stage (dvc repro --force)")
+    parser.add_argument("--logs", type=Path, default=Path("logs/repro"))
+    parser.add_argument("--out", type=Path, help="write the stage-time table here")
+    parser.add_argument("--allow-emulated-bf16", action="store_true",
+                        help="run bf16 autocast even on a CPU without bf16 instructions")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    if not args.allow_emulated_bf16 and (why := emulated_bf16(ROOT / "params.yaml")):
+        parser.exit(2, f"repro: {why}\n")
+    pipeline = Pipeline.read(ROOT)
+    stages = pipeline.to_run(args.force)
+    scheduler = Scheduler(pipeline, stages, args.jobs, ROOT / args.logs, args.force)
+    scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {args.jobs} at a time"
+                  if stages else "every stage is up to date")
+    jobs = scheduler.run()
+    wall = time.monotonic() - scheduler.t0
+    ran = [(j.stage, j.ended - j.started) for j in jobs if j.ran()]
+    scheduler.say(f"{len(ran)} stages ran, {sum(s for _, s in ran):.0f} s of stage time "
+                  f"in {wall:.0f} s")
+    if args.out:
+        text = table(ran, throughput(ROOT / "logs/timing"), wall, args.jobs)
+        args.out.write_text(text)
+        print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -157,9 +157,10 @@ class Scheduler:
                     else:
                         what = "ran" if job.ran() else "unchanged"
                         self.say(f"done  {stage}: {what} in {job.ended - job.started:.1f} s")
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:      # the terminal sent SIGINT to the stages too: let them stop
             for job in running.values():
                 job.process.wait()
+            self.say(f"interrupted: {', '.join(running) or 'no stage was running'}")
             raise
         if failed:
             sys.exit(f"repro: failed: {', '.join(j.stage for j in failed)} (logs in {self.logs}/)")
@@ -230,7 +231,10 @@ def main(argv: list[str] | None = None) -> None:
     scheduler = Scheduler(pipeline, stages, args.jobs, ROOT / args.logs, args.force)
     scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {args.jobs} at a time"
                   if stages else "every stage is up to date")
-    jobs = scheduler.run()
+    try:
+        jobs = scheduler.run()
+    except KeyboardInterrupt:
+        sys.exit(130)
     wall = time.monotonic() - scheduler.t0
     ran = [(j.stage, j.ended - j.started) for j in jobs if j.ran()]
     scheduler.say(f"{len(ran)} stages ran, {sum(s for _, s in ran):.0f} s of stage time "

@@ -5,8 +5,9 @@ a profile small enough to run twice (``smoke`` by default), one after the other.
 clocks and their ratio, and checks that the two runs recorded the same hash for every output in
 ``dvc.lock``: the parallel schedule must not change a byte.
 
-Run: `python benchmarks/bench_repro.py [--profile smoke] [--jobs 2] [--precision fp32]`
-(``--precision``: default bf16 where the CPU has bf16 instructions, else fp32).
+Run: `python benchmarks/bench_repro.py [--profile smoke] [--jobs 2] [--precision fp32] [KEY=VALUE ...]`
+(``--precision``: default bf16 where the CPU has bf16 instructions, else fp32; ``KEY=VALUE``: Hydra
+overrides of the profile, e.g. a smaller cpu profile whose time is mostly training).
 """
 
 from __future__ import annotations
@@ -67,8 +68,9 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--precision", choices=("bf16", "fp32"),
                         default="bf16" if cpu_has_bf16() else "fp32")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE")
     args = parser.parse_args()
-    overrides = [f"profile={args.profile}", f"device.precision={args.precision}"]
+    overrides = [f"profile={args.profile}", f"device.precision={args.precision}", *args.overrides]
     with tempfile.TemporaryDirectory(prefix="bench_repro_") as tmp:
         serial, parallel = Path(tmp, "serial"), Path(tmp, "parallel")
         for project in (serial, parallel):
@@ -78,7 +80,8 @@ def main() -> None:
         t_parallel = timed([sys.executable, "scripts/repro.py", "--jobs", str(args.jobs)], parallel)
         a, b = outs(serial), outs(parallel)
         differ = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
-    print(f"profile {args.profile}, {args.precision}, {os.cpu_count()} cores")
+    print(f"profile {args.profile}, {args.precision}, {os.cpu_count()} cores"
+          + (f", {' '.join(args.overrides)}" if args.overrides else ""))
     print(f"  dvc repro (serial)          {t_serial:7.1f} s")
     print(f"  scripts/repro.py --jobs {args.jobs}   {t_parallel:7.1f} s   x{t_serial / t_parallel:.2f}")
     print(f"  outputs with the same hash: {len(a) - len(differ)} of {len(a)}"

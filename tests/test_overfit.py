@@ -83,9 +83,9 @@ def test_the_regressor_fits_the_pose_of_its_training_objects(overfitted: dict) -
     data = load_prepared(overfitted["prepared"])
     rows = np.flatnonzero((data.table["split"] == "train").to_numpy())
     assert len(rows) >= 180
-    trained = load_regressor(overfitted["model"], torch.device("cpu"))
-    make = ImageMaker(data, trained.image_size, 0.0, 0.0, torch.device("cpu"))
     cpu = torch.device("cpu")
+    trained = load_regressor(overfitted["model"], cpu)
+    make = ImageMaker(data, trained.image_size, 0.0, 0.0, cpu)
     with torch.no_grad(), autocast(cpu, resolve_dtype(PRECISION, cpu)):
         pred = decode(trained.model(make(rows, None)[0]), trained.decoder)
     err = geodesic_deg(pred["rotation"].double().numpy(), data.rotations(rows))

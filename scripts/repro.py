@@ -89,10 +89,12 @@ class Job:
     log: Path
     started: float
     ended: float | None = None
+    ran: bool = False        # whether DVC ran the stage's command (not skipped it as unchanged)
 
-    def ran(self) -> bool:
-        """Whether DVC ran the stage's command (not skipped it as unchanged)."""
-        return RAN + self.stage in self.log.read_text(errors="replace")
+    def finish(self) -> None:
+        """Record the end time and, from the log, whether the command ran."""
+        self.ended = time.monotonic()
+        self.ran = RAN + self.stage in self.log.read_text(errors="replace")
 
 
 @dataclass
@@ -108,15 +110,18 @@ class Scheduler:
     t0: float = field(default_factory=time.monotonic)
     finished: list[Job] = field(default_factory=list)
 
+    def __post_init__(self) -> None:
+        # The order stages start in when several are ready: most stages downstream first (they
+        # hold up the most), then topological (``stages``' order; sorted() is stable).
+        self.stages = sorted(self.stages, key=lambda s: -len(self.pipeline.downstream(s)))
+
     def say(self, text: str) -> None:
         print(f"[{time.monotonic() - self.t0:7.1f} s] {text}", flush=True)
 
     def ready(self, pending: list[str], running: dict[str, Job]) -> list[str]:
-        """Pending stages none of whose upstream stages is pending or running, most stages
-        downstream first (they hold up the most), then in topological order."""
+        """Pending stages none of whose upstream stages is pending or running, in start order."""
         blocked = set(pending) | set(running)
-        free = [s for s in pending if not (self.pipeline.upstream(s) & blocked)]
-        return sorted(free, key=lambda s: -len(self.pipeline.downstream(s)))
+        return [s for s in pending if not (self.pipeline.upstream(s) & blocked)]
 
     def start(self, stage: str) -> Job:
         log = self.logs / f"{stage}.log"
@@ -136,7 +141,7 @@ class Scheduler:
         pending, running, failed = list(self.stages), {}, []
         try:
             while pending or running:
-                if not failed:
+                if not failed and len(running) < self.jobs:
                     for stage in self.ready(pending, running)[: self.jobs - len(running)]:
                         pending.remove(stage)
                         running[stage] = self.start(stage)
@@ -146,7 +151,7 @@ class Scheduler:
                 for stage, job in list(running.items()):
                     if job.process.poll() is None:
                         continue
-                    job.ended = time.monotonic()
+                    job.finish()
                     del running[stage]
                     self.finished.append(job)
                     if job.process.returncode:
@@ -155,7 +160,7 @@ class Scheduler:
                         self.say(f"FAILED {stage} (exit {job.process.returncode}); its log, "
                                  f"{job.log}, ends:\n" + "\n".join(tail))
                     else:
-                        what = "ran" if job.ran() else "unchanged"
+                        what = "ran" if job.ran else "unchanged"
                         self.say(f"done  {stage}: {what} in {job.ended - job.started:.1f} s")
         except KeyboardInterrupt:      # the terminal sent SIGINT to the stages too: let them stop
             for job in running.values():
@@ -168,17 +173,20 @@ class Scheduler:
 
 
 def emulated_bf16(params: Path) -> str | None:
-    """Why the training stages would run bf16 in emulation here, or None: ``params`` asks for bf16
-    autocast (``device.precision`` bf16, or auto, which is bf16 on a CPU), no CUDA device is there,
-    and the CPU has no bf16 instructions (:func:`shapepose.hardware.cpu_has_bf16`)."""
+    """Why the training stages would run bf16 in emulation here, or None: ``params``'
+    ``device.precision`` is bf16 autocast on a CPU (:func:`shapepose.runtime.resolve_dtype`), no
+    CUDA device is there, and the CPU has no bf16 instructions
+    (:func:`shapepose.hardware.cpu_has_bf16`)."""
     precision = (yaml.safe_load(params.read_text()).get("device") or {}).get("precision", "fp32")
     if precision == "fp32":
         return None
     import torch      # only here: a second or two, for a run that trains
 
     from shapepose.hardware import cpu_has_bf16, describe_cpu
+    from shapepose.runtime import resolve_dtype
 
-    if torch.cuda.is_available() or cpu_has_bf16():
+    on_cpu = resolve_dtype(precision, torch.device("cpu"))
+    if on_cpu is not torch.bfloat16 or torch.cuda.is_available() or cpu_has_bf16():
         return None
     return (f"{params}: device.precision is {precision}, which is bf16 autocast on this CPU, and the "
             f"CPU ({describe_cpu()}) has no bf16 instructions (neither AMX nor AVX512-BF16): "
@@ -236,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         sys.exit(130)
     wall = time.monotonic() - scheduler.t0
-    ran = [(j.stage, j.ended - j.started) for j in jobs if j.ran()]
+    ran = [(j.stage, j.ended - j.started) for j in jobs if j.ran]
     scheduler.say(f"{len(ran)} stages ran, {sum(s for _, s in ran):.0f} s of stage time "
                   f"in {wall:.0f} s")
     if args.out:

@@ -68,7 +68,7 @@ def test_independent_stages_run_side_by_side_and_dvc_records_them(tmp_path: Path
     _project(root, tmp_path / "marks")
     jobs = {job.stage: job for job in _run(root)}
 
-    assert sorted(jobs) == ["a", "b1", "b2", "c"] and all(job.ran() for job in jobs.values())
+    assert sorted(jobs) == ["a", "b1", "b2", "c"] and all(job.ran for job in jobs.values())
     assert jobs["a"].ended <= min(jobs["b1"].started, jobs["b2"].started)
     assert max(jobs["b1"].ended, jobs["b2"].ended) <= jobs["c"].started
     assert (root / "c.txt").read_text() == "seed b1seed b2"

@@ -1,7 +1,7 @@
 seed: 0
 device:
   nproc: 1
-  precision: bf16
+  precision: auto
   workers: 2
 bins:
   sizes:

@@ -5,9 +5,9 @@ a profile small enough to run twice (``smoke`` by default), one after the other.
 clocks and their ratio, and checks that the two runs recorded the same hash for every output in
 ``dvc.lock``: the parallel schedule must not change a byte.
 
-Run: `python benchmarks/bench_repro.py [--profile smoke] [--jobs 2] [--precision fp32] [KEY=VALUE ...]`
-(``--precision``: default bf16 where the CPU has bf16 instructions, else fp32; ``KEY=VALUE``: Hydra
-overrides of the profile, e.g. a smaller cpu profile whose time is mostly training).
+Run: `python benchmarks/bench_repro.py [--profile smoke] [--jobs 2] [KEY=VALUE ...]` (``KEY=VALUE``:
+Hydra overrides of the profile, e.g. a smaller cpu profile whose time is mostly training, or
+``device.precision=fp32``).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from pathlib import Path
 import yaml
 
 from shapepose.compose import compose_params
-from shapepose.hardware import cpu_has_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -66,11 +65,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default="smoke")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--precision", choices=("bf16", "fp32"),
-                        default="bf16" if cpu_has_bf16() else "fp32")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE")
     args = parser.parse_args()
-    overrides = [f"profile={args.profile}", f"device.precision={args.precision}", *args.overrides]
+    overrides = [f"profile={args.profile}", *args.overrides]
     with tempfile.TemporaryDirectory(prefix="bench_repro_") as tmp:
         serial, parallel = Path(tmp, "serial"), Path(tmp, "parallel")
         for project in (serial, parallel):

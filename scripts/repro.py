@@ -173,17 +173,16 @@ class Scheduler:
 
 
 def emulated_bf16(params: Path) -> str | None:
-    """Why the training stages would run bf16 in emulation here, or None: ``params``'
-    ``device.precision`` is bf16 autocast on a CPU (:func:`shapepose.runtime.resolve_dtype`), no
-    CUDA device is there, and the CPU has no bf16 instructions
-    (:func:`shapepose.hardware.cpu_has_bf16`)."""
+    """Why the training stages would run bf16 in emulation here, or None: ``params`` ask for bf16
+    autocast on a CPU (:func:`shapepose.runtime.resolve_dtype`: ``device.precision: bf16``; ``auto``
+    is fp32 on such a CPU), no CUDA device is there, and the CPU has no bf16 instructions
+    (:func:`shapepose.runtime.cpu_has_bf16`)."""
     precision = (yaml.safe_load(params.read_text()).get("device") or {}).get("precision", "fp32")
     if precision == "fp32":
         return None
     import torch      # only here: a second or two, for a run that trains
 
-    from shapepose.hardware import cpu_has_bf16, describe_cpu
-    from shapepose.runtime import resolve_dtype
+    from shapepose.runtime import cpu_has_bf16, describe_cpu, resolve_dtype
 
     on_cpu = resolve_dtype(precision, torch.device("cpu"))
     if on_cpu is not torch.bfloat16 or torch.cuda.is_available() or cpu_has_bf16():
@@ -192,18 +191,22 @@ def emulated_bf16(params: Path) -> str | None:
             f"CPU ({describe_cpu()}) has no bf16 instructions (neither AMX nor AVX512-BF16): "
             "PyTorch would emulate bf16 and train about 10x slower than in fp32 (python "
             "benchmarks/bench_backbones.py --precision fp32, then --precision bf16). Run "
-            "`dvc exp run -S device.precision=fp32`, or pass --allow-emulated-bf16 to run as asked.")
+            "`dvc exp run -S device.precision=auto` (fp32 on this CPU), or pass "
+            "--allow-emulated-bf16 to run as asked.")
 
 
 def throughput(timing_root: Path) -> dict[str, str]:
-    """Per stage family, the range of per-epoch training throughput in the timing log."""
+    """Per stage family, the range of per-epoch training throughput in the timing log, with the
+    precision the runs trained in (``auto`` depends on the CPU)."""
     ranges: dict[str, str] = {}
     for stage_dir in sorted(p for p in timing_root.glob("*") if p.is_dir()):
+        runs = [json.loads(path.read_text()) for path in sorted(stage_dir.glob("*.json"))]
+        precisions = sorted({run["precision"] for run in runs if "precision" in run})
         for key, unit in THROUGHPUT_UNITS.items():
-            values = [v for path in sorted(stage_dir.glob("*.json"))
-                      for v in json.loads(path.read_text()).get(key, [])]
+            values = [v for run in runs for v in run.get(key, [])]
             if values:
-                ranges[stage_dir.name] = f"{min(values):.0f} to {max(values):.0f} {unit}"
+                ranges[stage_dir.name] = (f"{min(values):.0f} to {max(values):.0f} {unit}"
+                                          + (f" ({', '.join(precisions)})" if precisions else ""))
     return ranges
 
 

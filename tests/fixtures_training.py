@@ -19,13 +19,9 @@ from shapepose.data.targets import write_targets
 from shapepose.data.voxels import voxelize_models, write_voxel_store
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
-from shapepose.hardware import cpu_has_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANT = "full-b8"
-# The profiles' bf16 autocast where the CPU has bf16 instructions; fp32 where PyTorch would emulate
-# bf16 (an order of magnitude slower, and no path a run should take: scripts/repro.py refuses it).
-PRECISION = "bf16" if cpu_has_bf16() else "fp32"
 
 
 def write_params(root: Path, epochs: int, overrides: dict[str, dict] | None = None) -> None:
@@ -33,7 +29,7 @@ def write_params(root: Path, epochs: int, overrides: dict[str, dict] | None = No
     tiny sizes, one thread; ``overrides`` updates sections (e.g. ``{"device": {"nproc": 2}}``)."""
     params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     params["pretrain"].update(epochs=0, batch_size=16)
-    params["device"] = {"precision": PRECISION, "workers": 1, "nproc": 1}
+    params["device"].update(workers=1, nproc=1)
     params["embedding"].update(dim=64, bins=8, epochs=epochs, samples_per_epoch=256, batch_size=32,
                                eval_samples=32)
     params["regressor"].update(epochs=epochs, batch_size=16, image_size=32)

@@ -14,7 +14,7 @@ import torch
 import trimesh
 import yaml
 
-from fixtures_training import PRECISION, write_params, write_stage_i_inputs
+from fixtures_training import write_params, write_stage_i_inputs
 from shapepose.compose import compose_params
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.instances import ROTATION_COLUMNS
@@ -90,7 +90,7 @@ def _tiny_project(root: Path) -> None:
     params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     params["embedding"].update(dim=64, bins=8, epochs=2, samples_per_epoch=96, batch_size=32,
                                eval_samples=40)
-    params["device"] = {"precision": PRECISION, "workers": 1, "nproc": 1}
+    params["device"].update(workers=1, nproc=1)
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     meshes = [trimesh.creation.box((0.8, 0.4, 0.3)), trimesh.creation.cylinder(0.2, 0.9),
               trimesh.util.concatenate([trimesh.creation.box((0.9, 0.2, 0.2)),

@@ -15,7 +15,7 @@ from import_graph import ROOT, imported_modules, module_name, project_modules
 
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories", "shapepose.parallel"),
-    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.runtime", "shapepose.hardware",
+    ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.runtime",
      "shapepose.geometry", "shapepose.retrieval_index"),
     ("shapepose.data",),
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",

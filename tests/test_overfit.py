@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 import torch
 
-from fixtures_training import PRECISION
 from shapepose.compose import compose_params
 from shapepose.config import from_container
 from shapepose.data.meshes import write_cad_models
@@ -48,7 +47,7 @@ def _config(overrides: dict) -> object:
     params["synth"].update(train_images=130, test_images=8, width=128, height=96, shifted_images=0)
     params["variants"] = {"noemb-b32": {"embedding": "none", "bins": 32}}
     params["report"] = {"qualitative_variant": "noemb-b32"}
-    params["device"] = {"precision": PRECISION, "workers": 1, "nproc": 1}
+    params["device"].update(workers=1, nproc=1)
     for section, values in overrides.items():
         params[section].update(values)
     return from_container(params)
@@ -86,7 +85,7 @@ def test_the_regressor_fits_the_pose_of_its_training_objects(overfitted: dict) -
     cpu = torch.device("cpu")
     trained = load_regressor(overfitted["model"], cpu)
     make = ImageMaker(data, trained.image_size, 0.0, 0.0, cpu)
-    with torch.no_grad(), autocast(cpu, resolve_dtype(PRECISION, cpu)):
+    with torch.no_grad(), autocast(cpu, resolve_dtype("auto", cpu)):
         pred = decode(trained.model(make(rows, None)[0]), trained.decoder)
     err = geodesic_deg(pred["rotation"].double().numpy(), data.rotations(rows))
     assert np.median(err) < 5.0, np.percentile(err, [50, 90])

@@ -18,7 +18,6 @@ import pandas as pd
 import pytest
 import yaml
 
-from fixtures_training import PRECISION
 from shapepose import cli
 from shapepose.compose import compose_params
 from shapepose.data.instances import PRED_ROTATION_COLUMNS
@@ -46,7 +45,7 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A copy of the project after `dvc repro` on the smoke profile (run once for this module)."""
     tmp_path = tmp_path_factory.mktemp("smoke")
     _copy_project(tmp_path)
-    params = compose_params(["profile=smoke", f"device.precision={PRECISION}"], conf_dir=ROOT / "conf")
+    params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = ["git", "-c", "user.name=shapepose-test", "-c", "user.email=test@localhost"]
     subprocess.run(git + ["init", "-q"], cwd=tmp_path, check=True)

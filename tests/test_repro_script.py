@@ -107,7 +107,8 @@ def test_the_stage_time_table_sums_the_stages_and_gives_the_wall_clock() -> None
 
 
 @pytest.mark.parametrize("precision,native,stops", [
-    ("bf16", False, True), ("auto", False, True), ("bf16", True, False), ("fp32", False, False)])
+    ("bf16", False, True), ("auto", False, False), ("auto", True, False), ("bf16", True, False),
+    ("fp32", False, False)])
 def test_bf16_autocast_on_a_cpu_without_bf16_instructions_is_refused_before_any_stage(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, precision: str, native: bool,
         stops: bool) -> None:
@@ -125,4 +126,4 @@ def test_bf16_autocast_on_a_cpu_without_bf16_instructions_is_refused_before_any_
         assert why is None
         return
     assert why is not None and str(params) in why and f"device.precision is {precision}" in why
-    assert "-S device.precision=fp32" in why and "--allow-emulated-bf16" in why
+    assert "-S device.precision=auto" in why and "--allow-emulated-bf16" in why

@@ -1,7 +1,7 @@
 # @package _global_
 # The default: the whole pipeline, all variants, budgeted at 30 minutes on 2 CPU cores (measured: 38 min, 47 on a slow hour; see the README).
 profile: cpu
-device: {precision: bf16, workers: 2}
+device: {precision: auto, workers: 2}
 synth: {train_images: 20000, test_images: 900, width: 320, height: 240, max_objects: 3, cad_scale: 1,
         models_per_category: null, train_look: randomized, shifted_images: 600}
 prepare: {crop_size: 80, crop_margin: 0.15}

@@ -4,7 +4,7 @@
 # (scripts/large_cad_sweep.py): ce against triplet at 79 and 600 models, full-b32 only, into
 # experiments/large_cad/, and writes reports/large_cad.md. Not a `dvc repro` profile for all variants.
 profile: large
-device: {precision: bf16, workers: 2}
+device: {precision: auto, workers: 2}
 synth: {train_images: 2400, test_images: 600, width: 256, height: 192, max_objects: 3, cad_scale: 1,
         models_per_category: 50, train_look: randomized, shifted_images: 0}
 prepare: {crop_size: 80, crop_margin: 0.15}

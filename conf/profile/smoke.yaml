@@ -1,7 +1,7 @@
 # @package _global_
 # A few steps of everything: the whole `dvc repro` in about 3 minutes on 2 CPU cores (used by tests).
 profile: smoke
-device: {precision: bf16, workers: 2}
+device: {precision: auto, workers: 2}
 synth: {train_images: 60, test_images: 30, width: 160, height: 120, max_objects: 2, cad_scale: 1,
         models_per_category: null, train_look: randomized, shifted_images: 24}
 prepare: {crop_size: 48, crop_margin: 0.15}

@@ -1,7 +1,11 @@
 """Device, precision, seeding and threads: one code path for CPU and CUDA; the project's GPU pool.
 
-bf16 autocast is used on CPUs that support it (AMX makes it about 2x faster here) and on CUDA;
-``precision = auto`` picks bf16 on CUDA with bf16 support and on CPU, fp32 otherwise.
+Precision. ``precision = auto`` (the profiles' setting) is bf16 autocast where the hardware runs
+bf16: CUDA with bf16 support (fp16 on older GPUs) and CPUs with AMX or AVX512-BF16, where it is the
+faster (about 2x for the ResNets on the Intel CPU with AMX). Elsewhere (AMD Zen 3, Intel before
+Cooper Lake) PyTorch emulates bf16 an order of magnitude slower than fp32 (``python
+benchmarks/bench_backbones.py --precision fp32``, then ``--precision bf16``), so ``auto`` is fp32
+there. ``bf16`` asks for bf16 whatever the hardware; ``fp32`` turns autocast off.
 
 GPU pool. Experiments run side by side (``dvc queue start -j N``) are separate processes that DVC
 tells nothing about GPUs: it gives each queue worker a serial number only in the worker's own
@@ -125,13 +129,31 @@ def set_threads(workers: int) -> None:
     torch.set_num_threads(max(1, workers))
 
 
+def cpu_has_bf16() -> bool:
+    """Whether the CPU has bf16 instructions (AMX tiles or AVX512-BF16)."""
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+def describe_cpu() -> str:
+    """The instruction set PyTorch dispatches to on this CPU (``AVX2``, ``AVX512``, ...)."""
+    return torch.backends.cpu.get_cpu_capability()
+
+
 def resolve_dtype(precision: str, device: torch.device) -> torch.dtype | None:
-    """The autocast dtype for a precision setting, or None for plain fp32."""
+    """The autocast dtype of a precision setting (``auto``, ``bf16``, ``fp32``) on ``device``, or
+    None for plain fp32."""
     if precision == "fp32":
         return None
     if device.type == "cuda" and not torch.cuda.is_bf16_supported():
         return torch.float16 if precision == "auto" else None
+    if device.type == "cpu" and precision == "auto" and not cpu_has_bf16():
+        return None
     return torch.bfloat16
+
+
+def dtype_name(dtype: torch.dtype | None) -> str:
+    """What :func:`resolve_dtype` chose, as the logs name it: ``bf16``, ``fp16`` or ``fp32``."""
+    return {torch.bfloat16: "bf16", torch.float16: "fp16", None: "fp32"}[dtype]
 
 
 def autocast(device: torch.device, dtype: torch.dtype | None) -> AbstractContextManager:

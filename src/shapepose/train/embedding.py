@@ -49,7 +49,7 @@ from shapepose.geometry.pose_error import ACC_THRESHOLD_DEG, error_cdf, pose_fig
 from shapepose.geometry.rotations import geodesic_deg, random_rotations
 from shapepose.losses import batch_triplet_loss, rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet
-from shapepose.runtime import autocast
+from shapepose.runtime import autocast, dtype_name
 from shapepose.timing import write_timing
 from shapepose.train.epoch_log import EpochLog
 from shapepose.train.schedule import learning_rate, make_optimizer, set_learning_rate
@@ -354,6 +354,7 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
                             extra={"constructor": model.constructor_args(), "fingerprint": fingerprint})
         log.finish()
         write_timing(STAGE, settings.embedding, {"samples_per_s": samples_per_s,
+                                                 "precision": dtype_name(dtype),
                                                  "resumed_after_epoch": start})
         checkpoint.unlink(missing_ok=True)
     ranks.barrier()

@@ -33,7 +33,7 @@ from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.distributed import Ranks, weighted
 from shapepose.errors import DataError
 from shapepose.models.regression import FEATURE_DIMS, build_backbone
-from shapepose.runtime import autocast, resolve_dtype, seed_everything
+from shapepose.runtime import autocast, dtype_name, resolve_dtype, seed_everything
 from shapepose.timing import write_timing
 from shapepose.train.batches import ImageMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
@@ -157,7 +157,8 @@ def pretrain_backbone(cfg: Config, prepared_dir: Path, out_dir: Path, live_dir: 
             save_checkpoint(tmp / BACKBONE_FILE, model.backbone, None, p.epochs, {"fingerprint": fp})
             (tmp / "meta.json").write_text(json.dumps({**meta, "val_top1": val.get("top1")}, indent=2) + "\n")
         log.finish()
-        write_timing(STAGE, "backbone", {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
+        write_timing(STAGE, "backbone", {"images_per_s": images_per_s, "precision": dtype_name(dtype),
+                                             "resumed_after_epoch": start_epoch})
         ckpt.unlink(missing_ok=True)
     ranks.barrier()
     return val

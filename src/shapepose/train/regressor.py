@@ -41,7 +41,7 @@ from shapepose.geometry.pose_error import pose_figures
 from shapepose.geometry.rotations import geodesic_deg
 from shapepose.geometry.so3_grid import read_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.runtime import autocast, resolve_dtype, seed_everything
+from shapepose.runtime import autocast, dtype_name, resolve_dtype, seed_everything
 from shapepose.timing import write_timing
 from shapepose.train.batches import BatchMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
@@ -235,7 +235,8 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
             val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
         write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
         log.finish()
-        write_timing(STAGE, variant, {"images_per_s": images_per_s, "resumed_after_epoch": start_epoch})
+        write_timing(STAGE, variant, {"images_per_s": images_per_s, "precision": dtype_name(dtype),
+                                         "resumed_after_epoch": start_epoch})
         ckpt.unlink(missing_ok=True)
     ranks.barrier()
     return val

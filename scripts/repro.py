@@ -18,10 +18,10 @@ passively (``OMP_WAIT_POLICY=PASSIVE``), so that an idle thread of one stage doe
 the other needs. Each stage's output goes to ``--logs``/<stage>.log; ``--out`` writes the per-stage
 wall times (with the training throughput of ``logs/timing/``) and the run's wall clock as Markdown.
 
-Before anything runs it stops, with one line, where ``params.yaml`` asks for bf16 autocast on a CPU
-that has no bf16 instructions (neither AMX nor AVX512-BF16, e.g. AMD Zen 3): PyTorch then emulates
-bf16, and training runs an order of magnitude slower than in fp32. ``--allow-emulated-bf16`` runs
-anyway.
+Before anything runs it stops, with one line, where ``params.yaml`` asks for bf16 autocast
+(``device.precision: bf16``) on a CPU that has no bf16 instructions (neither AMX nor AVX512-BF16,
+e.g. AMD Zen 3): PyTorch then emulates bf16, and training runs an order of magnitude slower than in
+fp32. ``auto``, the profiles' setting, is fp32 there. ``--allow-emulated-bf16`` runs anyway.
 """
 
 from __future__ import annotations

@@ -106,6 +106,20 @@ def test_the_stage_time_table_sums_the_stages_and_gives_the_wall_clock() -> None
     assert lines[-1] == "| **wall clock**, 2 at a time | | **12** | |"
 
 
+def test_the_throughput_column_ranges_over_a_stage_family_and_names_its_precision(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The training stages' timing files, as they write them, give the table's throughput cell."""
+    from shapepose.timing import TIMING_ROOT, write_timing
+
+    monkeypatch.chdir(tmp_path)
+    write_timing("train_regressor", "a", {"images_per_s": [120.4, 150.0], "precision": "fp32"})
+    write_timing("train_regressor", "b", {"images_per_s": [93.2], "precision": "fp32"})
+    write_timing("train_embedding", "x", {"samples_per_s": [75.0, 90.0], "precision": "bf16"})
+    write_timing("evaluate", "y", {"seconds": 3.0})
+    assert repro.throughput(tmp_path / TIMING_ROOT) == {
+        "train_regressor": "93 to 150 images/s (fp32)", "train_embedding": "75 to 90 volumes/s (bf16)"}
+
+
 @pytest.mark.parametrize("precision,native,stops", [
     ("bf16", False, True), ("auto", False, False), ("auto", True, False), ("bf16", True, False),
     ("fp32", False, False)])

@@ -5,7 +5,7 @@ labels, bin and delta codecs and decoding that disagree, not at too little data 
 Stage II runs the real ``train_regressor`` (crops from a generated SynthPascal root through
 ``prepare``'s functions, the bin & delta and translation codecs, the losses, the decoder of
 ``evaluate``) without augmentation on ~200 objects; Stage I the embedding network's own bin & delta
-head on four CAD models seen under a fixed set of rotations.
+head on four CAD models seen under a fixed set of rotations, in the stage's channels-last 3D layout.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from shapepose.runtime import autocast, resolve_dtype
 from shapepose.synth.cad import build_model
 from shapepose.synth.generate import generate_dataset
 from shapepose.train.batches import ImageMaker
+from shapepose.train.embedding import LAYOUT
 from shapepose.train.pretrain import pretrain_backbone
 from shapepose.train.regressor import train_regressor
 
@@ -100,10 +101,10 @@ def test_the_embedding_pose_head_fits_a_handful_of_models() -> None:
     ids = torch.arange(len(models)).repeat_interleave(12)
     R = torch.as_tensor(random_rotations(len(ids), np.random.default_rng(0)), dtype=torch.float32)
     codec = RotationCodec(rotation_bins(32, "hopf"))
-    volumes, (labels, deltas) = rotator(ids, R), codec.encode(R)
-    net = EmbeddingNet("disentangled", len(models), 32, dim=256, dropout=False)
+    volumes, (labels, deltas) = rotator(ids, R).contiguous(memory_format=LAYOUT), codec.encode(R)
+    net = EmbeddingNet("disentangled", len(models), 32, dim=256, dropout=False).to(memory_format=LAYOUT)
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
-    for _ in range(120):
+    for _ in range(100):
         out = net(volumes)
         loss = (shape_loss(out["shape_logits"], ids) + rotation_bin_loss(out["bin_logits"], labels, "sum")
                 + rotation_delta_loss(out["sixd"], deltas, labels))

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import pytest
 from fixtures_training import ROOT, write_params, write_stage_ii_inputs
 from scripts_module import load_script
 from shapepose.config import load_params
+from shapepose.errors import stage_main
 
 
 @pytest.mark.parametrize("override,needle", [
@@ -22,16 +22,29 @@ from shapepose.config import load_params
     ("pretrain.epoch=3", "bad key 'pretrain.epoch'"),
     ("device.nproc=2", "device.nproc=2: the probe trains in one process"),
 ])
-def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(override: str,
-                                                                          needle: str) -> None:
+def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(
+        override: str, needle: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
     """The probe trains on the committed data and Stage I: a key it would ignore, a wrong type or
-    an unknown key stops it with one line before any training."""
-    run = subprocess.run([sys.executable, str(ROOT / "scripts/stage2_probe.py"), override], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr[-2000:]
-    errors = [line for line in run.stderr.splitlines()
+    an unknown key stops it with one line before any training. Run as its ``__main__`` runs it
+    (``stage_main(main)`` on the command line), in this process: a subprocess would spend its time
+    importing torch."""
+    probe = load_script("stage2_probe")
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "scripts/stage2_probe.py"), override])
+    monkeypatch.setattr(probe, "retrain", _no_training)
+    monkeypatch.setattr(probe, "pretrain_backbone", _no_training)
+    with pytest.raises(SystemExit) as stop:
+        stage_main(probe.main)
+    stderr = capsys.readouterr().err
+    assert stop.value.code == 2, stderr[-2000:]
+    errors = [line for line in stderr.splitlines()
               if line.startswith(("error: ", "stage2_probe.py: error: "))]
-    assert len(errors) == 1 and needle in errors[0], run.stderr[-2000:]
+    assert len(errors) == 1 and needle in errors[0], stderr[-2000:]
+
+
+def _no_training(*args: object, **kwargs: object) -> None:
+    raise AssertionError("the probe started training on a bad override")
 
 
 def test_a_changed_shared_initialisation_is_trained_once_and_reused(

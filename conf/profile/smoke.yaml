@@ -1,9 +1,12 @@
 # @package _global_
 # A few steps of everything: the whole `dvc repro` in about 3 minutes on 2 CPU cores (used by tests).
+# Two CAD models per category (24, against PASCAL3D+'s 79): what a smoke stage does beyond its start-up
+# scales with the database (voxelize, embed_targets, evaluate's retrieval, report), and two still leave
+# retrieval a choice within each category.
 profile: smoke
 device: {precision: auto, workers: 2}
 synth: {train_images: 60, test_images: 30, width: 160, height: 120, max_objects: 2, cad_scale: 1,
-        models_per_category: null, train_look: randomized, shifted_images: 24}
+        models_per_category: 2, train_look: randomized, shifted_images: 24}
 prepare: {crop_size: 48, crop_margin: 0.15}
 bins: {bce_reduction: sum}
 embedding: {epochs: 1, samples_per_epoch: 256, batch_size: 64, eval_samples: 256, lr: 3.0e-3,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from scripts_module import load_script
 from shapepose.runtime import claim_gpus, gpu_pool_dir, visible_gpus
 
 CLAIM = ("import sys, time; from pathlib import Path; from shapepose.runtime import claim_gpus; "
@@ -75,11 +76,15 @@ def test_gpus_are_named_as_cuda_visible_devices_names_them(monkeypatch: pytest.M
     assert visible_gpus() == ["0", "1"]
 
 
-def test_the_gpu_check_fails_in_one_line_without_cuda() -> None:
-    script = Path(__file__).resolve().parents[1] / "scripts/gpu_check.py"
-    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
-    assert run.returncode == 1 and run.stdout == ""
-    assert run.stderr.splitlines() == [
-        "error: gpu_check: no CUDA device (torch.cuda.is_available() is False); "
-        "run it on a machine with an NVIDIA GPU"]
+def test_the_gpu_check_fails_in_one_line_without_cuda(monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """Its ``main`` as the command line runs it, in this process with CUDA hidden from torch (a
+    subprocess would spend its time importing torch)."""
+    gpu_check = load_script("gpu_check")
+    monkeypatch.setattr(sys, "argv", ["gpu_check.py"])
+    monkeypatch.setattr(gpu_check.torch.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit) as stop:
+        gpu_check.main()
+    assert stop.value.code == ("error: gpu_check: no CUDA device (torch.cuda.is_available() is "
+                               "False); run it on a machine with an NVIDIA GPU")
+    assert capsys.readouterr().out == ""

@@ -9,7 +9,9 @@ spread shown is that of Stage II training (init of the heads, batch order, augme
 whose results are reused while params and data are unchanged (delete the folder after a code
 change). A claim compares two variants on a figure: the difference of their means is called in the
 paper's direction (*holds*) or against it (*fails*) only when it exceeds two standard errors of the
-difference, sqrt(s_a^2 / n + s_b^2 / n); otherwise *tie*. Writes `reports/seed_sweep.md`.
+difference, sqrt(s_a^2 / n + s_b^2 / n); otherwise *tie*. Writes `reports/seed_sweep.md`, and
+`reports/seed_sweep_per_category.md`: the pose of the two embedding claims' variants per category,
+each difference called by the same rule (where a class-mean verdict comes from).
 
 Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2`
 """
@@ -29,7 +31,7 @@ from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.distributed import data_parallel
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.reporting.claims import FIGURES, claims_table, figure
+from shapepose.reporting.claims import CLAIMS, FIGURES, claims_table, figure, per_category_table
 from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.runtime import resolve_dtype, select_device
 
@@ -87,6 +89,16 @@ def main() -> None:
     with atomic_path("reports/seed_sweep.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    per_category = [f"Pose per category over seeds {seeds}, mean ± std (n = {len(seeds)}); gain in the "
+                    "better variant's favour ± its standard error, called *holds* / *fails* beyond "
+                    "two standard errors, else *tie*."]
+    for claim, better, worse, figures in CLAIMS:   # the embedding's claims: decided on retrieval too
+        if better in results and worse in results and 2 in figures:
+            per_category += ["", f"{claim}: {better} against {worse}", "",
+                             *per_category_table(results, better, worse)]
+    with atomic_path("reports/seed_sweep_per_category.md") as tmp:
+        tmp.write_text("\n".join(per_category) + "\n")
+    print("\n" + "\n".join(per_category))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapepose.reporting.claims import CLAIMS, claims_table, figure, verdict
+from shapepose.reporting.claims import CLAIMS, claims_table, figure, per_category_table, verdict
 
 
 def test_a_clear_gain_holds_a_clear_loss_fails_and_noise_ties() -> None:
@@ -38,3 +38,20 @@ def test_a_figure_without_a_classifier_is_nan() -> None:
     metrics = {"retrieval": {"mean": {"top1": 0.2}}}             # a triplet network: no classifier
     assert figure(metrics, ("retrieval", "mean", "top1")) == 0.2
     assert np.isnan(figure(metrics, ("retrieval", "by_classifier", "mean", "top1")))
+
+
+def test_per_category_rows_call_each_category_by_the_claims_rule() -> None:
+    def metrics(car: tuple[float, float], bus: tuple[float, float]) -> dict:
+        return {"pose": {"per_category": {
+            "car": {"med_err_deg": car[0], "acc_pi6": car[1]},
+            "bus": {"med_err_deg": bus[0], "acc_pi6": bus[1]}}}}
+    results = {"full-b32": [metrics((30 + s, 0.4), (20 + s, 0.50 + 0.01 * s)) for s in range(3)],
+               "noemb-b32": [metrics((20 + s, 0.6), (20.5 - s, 0.52 - 0.01 * s)) for s in range(3)]}
+    header, rule, car, bus = per_category_table(results, "full-b32", "noemb-b32")
+    assert header.startswith("| Category | MedErr: full-b32 | MedErr: noemb-b32 |")
+    assert rule.count("---") == 7
+    # car: 10 degrees worse (std 1 each, se 0.82) and an Acc_π/6 lower without spread: both fail
+    assert car.startswith("| car | 31.0 ± 1.0 | 21.0 ± 1.0 | -10.0 ± 0.8 **fails** |")
+    assert car.endswith("| 0.400 ± 0.000 | 0.600 ± 0.000 | -0.200 ± 0.000 **fails** |")
+    # bus: the seeds spread as far as the means differ: ties
+    assert bus.count(" tie") == 2

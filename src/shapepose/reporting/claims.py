@@ -61,3 +61,25 @@ def claims_table(results: Mapping[str, Sequence[Mapping]]) -> list[str]:
                          f"{a.std(ddof=1):.{digits}f} | {b.mean():.{digits}f} ± {b.std(ddof=1):.{digits}f} | "
                          f"{gain:+.{digits}f} ± {se:.{digits}f} | **{call}** |")
     return lines
+
+
+def per_category_table(results: Mapping[str, Sequence[Mapping]], better: str, worse: str) -> list[str]:
+    """Markdown lines: the per-category pose figures (MedErr, Acc_π/6) of two variants over the
+    seeds, each difference called by the same rule as the claims; where a class-mean claim comes
+    from."""
+    figures = (("med_err_deg", "MedErr", 1, True), ("acc_pi6", "Acc_π/6", 3, False))
+    lines = [f"| Category | " + " | ".join(f"{title}: {better} | {title}: {worse} | Gain ± SE"
+                                            for _, title, _, _ in figures) + " |",
+             "|---|" + "---|---|---|" * len(figures)]
+    for category in results[better][0]["pose"]["per_category"]:
+        cells = []
+        for key, _, digits, lower in figures:
+            a, b = (np.array([r["pose"]["per_category"][category][key] for r in results[v]])
+                    for v in (better, worse))
+            gain, se, call = verdict(a, b, lower)
+            mark = f"**{call}**" if call != "tie" else call
+            cells += [f"{a.mean():.{digits}f} ± {a.std(ddof=1):.{digits}f}",
+                      f"{b.mean():.{digits}f} ± {b.std(ddof=1):.{digits}f}",
+                      f"{gain:+.{digits}f} ± {se:.{digits}f} {mark}"]
+        lines.append(f"| {category} | " + " | ".join(cells) + " |")
+    return lines

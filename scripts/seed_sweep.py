@@ -31,7 +31,8 @@ from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.distributed import data_parallel
 from shapepose.evaluation.inference import load_regressor
 from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.reporting.claims import CLAIMS, FIGURES, claims_table, figure, per_category_table
+from shapepose.reporting.claims import (CLAIMS, FIGURES, claims_table, figure, mean_std,
+                                        per_category_table)
 from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.runtime import resolve_dtype, select_device
 
@@ -78,8 +79,7 @@ def main() -> None:
     for variant, runs in results.items():
         cells, per_seed = [], []
         for path, _, digits, _ in FIGURES:
-            vals = np.array([figure(r, path) for r in runs])
-            cells.append(f"{vals.mean():.{digits}f} ± {vals.std(ddof=1):.{digits}f}")
+            cells.append(mean_std(np.array([figure(r, path) for r in runs]), digits))
         for r in runs:
             per_seed.append(" / ".join(f"{figure(r, path):.{digits}f}" for path, _, digits, _ in FIGURES[:3]))
         lines.append(f"| {variant} | " + " | ".join(cells) + " | " + "; ".join(per_seed) + " |")
@@ -92,8 +92,9 @@ def main() -> None:
     per_category = [f"Pose per category over seeds {seeds}, mean ± std (n = {len(seeds)}); gain in the "
                     "better variant's favour ± its standard error, called *holds* / *fails* beyond "
                     "two standard errors, else *tie*."]
-    for claim, better, worse, figures in CLAIMS:   # the embedding's claims: decided on retrieval too
-        if better in results and worse in results and 2 in figures:
+    for claim, better, worse, figures in CLAIMS:
+        on_retrieval = any(FIGURES[k][0][0] == "retrieval" for k in figures)   # the embedding's claims
+        if better in results and worse in results and on_retrieval:
             per_category += ["", f"{claim}: {better} against {worse}", "",
                              *per_category_table(results, better, worse)]
     with atomic_path("reports/seed_sweep_per_category.md") as tmp:

@@ -35,6 +35,11 @@ def figure(metrics: Mapping, path: Sequence[str]) -> float:
     return float(metrics)
 
 
+def mean_std(values: np.ndarray, digits: int) -> str:
+    """"mean ± std" of the seeds' values (sample std), at ``digits`` decimals."""
+    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
+
+
 def verdict(better: np.ndarray, worse: np.ndarray, lower_is_better: bool) -> tuple[float, float, str]:
     """The difference of the means in the claim's favour, its standard error, and the call."""
     better, worse = np.asarray(better, np.float64), np.asarray(worse, np.float64)
@@ -57,9 +62,8 @@ def claims_table(results: Mapping[str, Sequence[Mapping]]) -> list[str]:
             a = np.array([figure(r, path) for r in results[better]])
             b = np.array([figure(r, path) for r in results[worse]])
             gain, se, call = verdict(a, b, lower)
-            lines.append(f"| {claim} | {better} | {worse} | {title} | {a.mean():.{digits}f} ± "
-                         f"{a.std(ddof=1):.{digits}f} | {b.mean():.{digits}f} ± {b.std(ddof=1):.{digits}f} | "
-                         f"{gain:+.{digits}f} ± {se:.{digits}f} | **{call}** |")
+            lines.append(f"| {claim} | {better} | {worse} | {title} | {mean_std(a, digits)} | "
+                         f"{mean_std(b, digits)} | {gain:+.{digits}f} ± {se:.{digits}f} | **{call}** |")
     return lines
 
 
@@ -67,19 +71,19 @@ def per_category_table(results: Mapping[str, Sequence[Mapping]], better: str, wo
     """Markdown lines: the per-category pose figures (MedErr, Acc_π/6) of two variants over the
     seeds, each difference called by the same rule as the claims; where a class-mean claim comes
     from."""
-    figures = (("med_err_deg", "MedErr", 1, True), ("acc_pi6", "Acc_π/6", 3, False))
-    lines = [f"| Category | " + " | ".join(f"{title}: {better} | {title}: {worse} | Gain ± SE"
-                                            for _, title, _, _ in figures) + " |",
+    figures = [f for f in FIGURES if f[0][0] == "pose"]    # the class means' pose figures, per category
+    names = [title.rstrip(" ↓↑") for _, title, _, _ in figures]
+    lines = ["| Category | " + " | ".join(f"{name}: {better} | {name}: {worse} | Gain ± SE"
+                                           for name in names) + " |",
              "|---|" + "---|---|---|" * len(figures)]
     for category in results[better][0]["pose"]["per_category"]:
         cells = []
-        for key, _, digits, lower in figures:
-            a, b = (np.array([r["pose"]["per_category"][category][key] for r in results[v]])
+        for path, _, digits, lower in figures:
+            a, b = (np.array([r["pose"]["per_category"][category][path[-1]] for r in results[v]])
                     for v in (better, worse))
             gain, se, call = verdict(a, b, lower)
             mark = f"**{call}**" if call != "tie" else call
-            cells += [f"{a.mean():.{digits}f} ± {a.std(ddof=1):.{digits}f}",
-                      f"{b.mean():.{digits}f} ± {b.std(ddof=1):.{digits}f}",
+            cells += [mean_std(a, digits), mean_std(b, digits),
                       f"{gain:+.{digits}f} ± {se:.{digits}f} {mark}"]
         lines.append(f"| {category} | " + " | ".join(cells) + " |")
     return lines

@@ -10,8 +10,10 @@ the data and Stage I are the committed ones, so any other key would be silently 
 Trains in `experiments/stage2_probe/<variant>/<overrides>/` (the committed `data/prepared`,
 `data/bins` and `data/targets` linked in; its own checkpoints, model and DVCLive log), about as long
 as the variant's `train_regressor` stage. The committed shared initialisation `models/pretrain` is
-linked in too, unless the overrides change what `pretrain` trains (its fingerprint): the probe then
-trains one in `experiments/stage2_probe/pretrain/<fingerprint>/`, which later probes with the same
+linked in too, unless the overrides change what `pretrain` trains (its fingerprint, which holds
+the seed as well: `seed=1` reseeds the shared initialisation too, while `scripts/seed_sweep.py`
+reseeds Stage II alone): the probe then trains one in
+`experiments/stage2_probe/pretrain/<fingerprint>/`, which later probes with the same
 initialisation settings reuse. `--test` also evaluates the probe's model on the default test set,
 as the `evaluate` stage does, beside `metrics/eval/<variant>.json`: for information, since
 choosing a setting on the test set would make its figures optimistic.

@@ -6,7 +6,6 @@ line where CUDA is absent."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time

@@ -82,7 +82,7 @@ regressor:
     delta_t: 1.0
   backbone: resnet10s
   image_size: 64
-  epochs: 2
+  epochs: 3
   batch_size: 64
 retrieval:
   index: auto

@@ -1,5 +1,5 @@
 # @package _global_
-# The default: the whole pipeline, all variants, budgeted at 30 minutes on 2 CPU cores (measured: 66 min in fp32 on an AMD EPYC, 81 at 2 Stage II epochs in a slower hour; 38 in bf16 on an Intel CPU with AMX at 2 Stage II epochs; see the README).
+# The default: the whole pipeline, all variants, budgeted at 30 minutes on 2 CPU cores; the measured times per host are in the README (Per-stage wall times).
 profile: cpu
 device: {precision: auto, workers: 2}
 synth: {train_images: 20000, test_images: 900, width: 320, height: 240, max_objects: 3, cad_scale: 1,

@@ -37,16 +37,16 @@ from shapepose.train.batches import ImageMaker
 @torch.no_grad()
 def predicted(model: torch.nn.Module, make: ImageMaker, rows: np.ndarray, part: slice,
               batch_size: int, dtype: torch.dtype | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Retrieval slices of the predicted embeddings of ``rows`` and the classifier's choices."""
-    vectors, choices = [], []
+    """Retrieval slices of the predicted embeddings of ``rows`` and the classifier's probabilities."""
+    vectors, probs = [], []
     for start in range(0, len(rows), batch_size):
         images, _ = make(rows[start:start + batch_size], None)
         with autocast(make.device, dtype):
             out = model(images)
         vectors.append(out["embedding"].float().cpu()[:, part])
         if "shape_logits" in out:
-            choices.append(out["shape_logits"].float().argmax(1).cpu())
-    return torch.cat(vectors), (torch.cat(choices) if choices else None)
+            probs.append(out["shape_logits"].float().softmax(1).cpu())
+    return torch.cat(vectors), (torch.cat(probs) if probs else None)
 
 
 def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosine: bool = False) -> float:
@@ -56,6 +56,32 @@ def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosin
         queries, database = F.normalize(queries, dim=1), F.normalize(database, dim=1)
     nearest, _ = nearest_shapes(queries, database, k=1)
     return float((nearest[:, 0].numpy() == truth).mean())
+
+
+def hedging(query: torch.Tensor, target: torch.Tensor, probs: torch.Tensor, database: torch.Tensor,
+            truth: np.ndarray) -> list[str]:
+    """Table rows: the objects in thirds by the classifier's confidence, then the concentration of
+    the answers (see the module docstring)."""
+    confidence, choice = probs.max(1)
+    by_embedding = nearest_shapes(query, database, k=1)[0][:, 0].numpy()
+    expected = probs @ database
+    rows = []
+    for third, members in enumerate(np.array_split(np.argsort(confidence.numpy()), 3)):
+        m = torch.from_numpy(members)
+        cells = [f"{float(confidence[m].mean()):.2f}",
+                 f"{float((choice[m].numpy() == truth[members]).mean()):.3f}",
+                 f"{float((by_embedding[members] == truth[members]).mean()):.3f}",
+                 f"{float((query[m] - target[m]).norm(dim=1).mean()):.1f}",
+                 f"{float((query[m] - expected[m]).norm(dim=1).mean()):.1f}"]
+        rows.append(f"| {('low', 'middle', 'high')[third]} | {len(members)} | " + " | ".join(cells) + " |")
+
+    def top_share(answers: np.ndarray) -> str:
+        counts = np.bincount(answers, minlength=len(database))
+        return f"{np.sort(counts)[-8:].sum() / len(answers):.2f}"
+
+    rows.append(f"| the 8 most-chosen models' share: embedding {top_share(by_embedding)}, classifier "
+                f"{top_share(choice.numpy())}, true models {top_share(truth)} | | | | | | |")
+    return rows
 
 
 def main() -> None:
@@ -81,17 +107,25 @@ def main() -> None:
         print("| split | n | prediction→target | target→database | Top-1 target | L2 database "
               "| cosine database | L2 training poses | cosine training poses | classifier |")
         print("|---|---|---|---|---|---|---|---|---|---|")
+        hedged: dict[str, list[str]] = {}
         for name, rows in (("validation", val_rows), ("test", test_rows)):
-            query, choice = predicted(trained.model, make, rows, part, cfg.regressor.batch_size, dtype)
+            query, probs = predicted(trained.model, make, rows, part, cfg.regressor.batch_size, dtype)
             target, truth = torch.from_numpy(targets.vectors[rows][:, part]), shape_id[rows]
             cells = [f"{float((query - target).norm(dim=1).mean()):.1f}",
                      f"{float((target - database[truth]).norm(dim=1).mean()):.1f}",
                      f"{top1(target, database, truth):.3f}",
                      *(f"{top1(query, db, truth, cosine):.3f}" for db in (database, posed)
                        for cosine in (False, True)),
-                     "–" if choice is None else f"{float((choice.numpy() == truth).mean()):.3f}"]
+                     "–" if probs is None else f"{float((probs.argmax(1).numpy() == truth).mean()):.3f}"]
             print(f"| {name} | {len(rows)} | " + " | ".join(cells) + " |")
+            if probs is not None:
+                hedged[name] = hedging(query, target, probs, database, truth)
         print()
+        for name, lines in hedged.items():
+            print(f"{name}, by the classifier's confidence:\n\n| third | n | confidence | Top-1 "
+                  "classifier | Top-1 embedding (L2) | prediction→target | prediction→expected "
+                  "database vector |\n|---|---|---|---|---|---|---|")
+            print("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

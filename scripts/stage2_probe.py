@@ -17,18 +17,32 @@ reseeds Stage II alone): the probe then trains one in
 initialisation settings reuse. `--test` also evaluates the probe's model on the default test set,
 as the `evaluate` stage does, beside `metrics/eval/<variant>.json`: for information, since
 choosing a setting on the test set would make its figures optimistic.
-Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] regressor.epochs=3 [...]`
+
+`--embed-part shape|pose` (disentangled variants) keeps only that half of the embedding term: the
+paper's L1 over the shape half (the first) or the pose half (the second) of the Stage I vector,
+each kept entry weighted as in the whole term. It asks which half of the regression costs the pose
+heads their share of the small backbone; it changes the loss of this probe only, not the library's.
+`--seed N` reseeds Stage II alone, as `scripts/seed_sweep.py` does (the committed shared
+initialisation stays), and compares with that sweep's run of seed N where it has one.
+Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] [--embed-part
+pose] [--seed 1] regressor.epochs=3 [...]`
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+import torch
+import torch.nn.functional as F
 from omegaconf import OmegaConf
+
+from shapepose import losses
 
 from shapepose.config import Config, from_container, load_params, validate
 from shapepose.data.prepared import load_prepared
@@ -49,6 +63,17 @@ def print_table(rows: list[tuple[str, float, float, float]]) -> None:
     print("| settings | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
     for name, med_err, acc, top1 in rows:
         print(f"| {name} | {med_err:.1f}° | {acc:.3f} | {top1:.3f} |")
+
+
+def half_embedding_loss(part: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """:func:`shapepose.losses.embedding_loss` over one half (``shape``: the first, ``pose``: the
+    second) of a disentangled embedding: the L1 over the kept entries, divided by all of them, so
+    each kept entry gets the gradient it gets in the whole term."""
+    def loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        half = pred.shape[1] // 2
+        kept = slice(0, half) if part == "shape" else slice(half, None)
+        return 0.5 * F.l1_loss(pred[:, kept].float(), target[:, kept].float())
+    return loss
 
 
 def with_overrides(overrides: list[str]) -> Config:
@@ -80,12 +105,33 @@ def shared_initialisation(cfg: Config, committed: Config) -> Path:
     return root / "models/pretrain"
 
 
+def baseline_figures(variant: str, seed: int | None, test: bool
+                     ) -> tuple[str, dict | None, dict | None]:
+    """What the probe is printed beside: the committed run's last-epoch validation figures and test
+    metrics, or with ``seed`` the seed sweep's test metrics of that seed (it keeps no validation
+    figures; None where it has not run that seed)."""
+    if seed is None:
+        return ("committed",
+                json.loads(Path(f"metrics/train/regressor/{variant}/metrics.json").read_text())["val"],
+                json.loads(Path(f"metrics/eval/{variant}.json").read_text()) if test else None)
+    swept = Path(f"experiments/seeds/{seed}/{variant}.json")
+    return (f"seed sweep, seed {seed}", None,
+            json.loads(swept.read_text())["metrics"] if test and swept.is_file() else None)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="full-b32")
     parser.add_argument("--test", action="store_true", help="also evaluate on the default test set")
-    parser.add_argument("overrides", nargs="+", metavar="KEY=VALUE")
+    parser.add_argument("--embed-part", choices=("shape", "pose"),
+                        help="keep only this half of a disentangled variant's embedding term")
+    parser.add_argument("--seed", type=int, help="reseed Stage II alone (the shared initialisation stays)")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE")
     args = parser.parse_args()
+    if not args.overrides and not args.embed_part and args.seed is None:
+        parser.error("nothing to probe: give KEY=VALUE overrides, --embed-part or --seed")
+    if args.seed is not None and any(o.split("=", 1)[0] == "seed" for o in args.overrides):
+        parser.error("--seed reseeds Stage II alone, seed=N everything: give one of them")
     for override in args.overrides:
         key = override.split("=", 1)[0]
         if "=" not in override or not (key.startswith(TUNABLE) or key == "seed"):
@@ -97,18 +143,25 @@ def main() -> None:
     cfg = with_overrides(args.overrides)
     if args.variant not in cfg.variants:
         parser.error(f"--variant {args.variant}: not a variant of params.yaml ({sorted(cfg.variants)})")
-    committed = json.loads(Path(f"metrics/train/regressor/{args.variant}/metrics.json").read_text())["val"]
-    committed_test = (json.loads(Path(f"metrics/eval/{args.variant}.json").read_text())
-                      if args.test else None)
-    root = (Path("experiments/stage2_probe") / args.variant / "_".join(args.overrides)).resolve()
+    settings = (args.overrides + ([f"embed-part={args.embed_part}"] if args.embed_part else [])
+                + ([f"stage2-seed={args.seed}"] if args.seed is not None else []))
+    if args.embed_part:
+        if cfg.variants[args.variant].embedding != "disentangled":
+            parser.error(f"--embed-part: variant {args.variant} has embedding "
+                         f"{cfg.variants[args.variant].embedding!r}; only a disentangled one has halves")
+        losses.embedding_loss = half_embedding_loss(args.embed_part)
+    baseline, committed, committed_test = baseline_figures(args.variant, args.seed, args.test)
+    root = (Path("experiments/stage2_probe") / args.variant / "_".join(settings)).resolve()
     start = time.perf_counter()
     link(root, "models/pretrain", shared_initialisation(cfg, load_params()))
+    if args.seed is not None:
+        cfg = dataclasses.replace(cfg, seed=args.seed)
     probe = retrain(cfg, args.variant, root, LINKED)
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
     print_table([(name, f["med_err_deg"], f["acc_pi6"], f["top1"])
-                 for name, f in (("committed", committed), (" ".join(args.overrides), probe))])
+                 for name, f in ((baseline, committed), (" ".join(settings), probe)) if f is not None])
     if committed_test is not None:
         device = select_device()
         trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index)
@@ -118,7 +171,13 @@ def main() -> None:
         print("\nThe default test set, class means (for information: not for choosing settings):\n")
         print_table([(name, f["pose"]["mean"]["med_err_deg"], f["pose"]["mean"]["acc_pi6"],
                       f["retrieval"]["mean"]["top1"])
-                     for name, f in (("committed", committed_test), (" ".join(args.overrides), metrics))])
+                     for name, f in ((baseline, committed_test), (" ".join(settings), metrics))
+                     if f is not None])
+        if "by_classifier" in metrics["retrieval"]:
+            print("\nTop-1 by the classifier head: " + ", ".join(
+                f"{name} {f['retrieval']['by_classifier']['mean']['top1']:.3f}"
+                for name, f in ((baseline, committed_test), (" ".join(settings), metrics))
+                if f is not None))
 
 
 if __name__ == "__main__":

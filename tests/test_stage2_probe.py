@@ -8,22 +8,28 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from fixtures_training import ROOT, write_params, write_stage_ii_inputs
 from scripts_module import load_script
 from shapepose.config import load_params
 from shapepose.errors import stage_main
+from shapepose.losses import embedding_loss
 
 
-@pytest.mark.parametrize("override,needle", [
-    ("synth.train_images=5", "synth.train_images=5: expected KEY=VALUE with KEY under regressor."),
-    ("regressor.epochs=many", "bad key 'regressor.epochs'"),
-    ("regressor.epoch=3", "bad key 'regressor.epoch'"),
-    ("pretrain.epoch=3", "bad key 'pretrain.epoch'"),
-    ("device.nproc=2", "device.nproc=2: the probe trains in one process"),
+@pytest.mark.parametrize("arguments,needle", [
+    (["synth.train_images=5"], "synth.train_images=5: expected KEY=VALUE with KEY under regressor."),
+    (["regressor.epochs=many"], "bad key 'regressor.epochs'"),
+    (["regressor.epoch=3"], "bad key 'regressor.epoch'"),
+    (["pretrain.epoch=3"], "bad key 'pretrain.epoch'"),
+    (["device.nproc=2"], "device.nproc=2: the probe trains in one process"),
+    ([], "nothing to probe"),
+    (["--seed", "1", "seed=2"], "--seed reseeds Stage II alone, seed=N everything"),
+    (["--variant", "noemb-b32", "--embed-part", "pose"], "only a disentangled one has halves"),
+    (["--variant", "entangled-b32", "--embed-part", "shape"], "only a disentangled one has halves"),
 ])
 def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(
-        override: str, needle: str, monkeypatch: pytest.MonkeyPatch,
+        arguments: list[str], needle: str, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
     """The probe trains on the committed data and Stage I: a key it would ignore, a wrong type or
     an unknown key stops it with one line before any training. Run as its ``__main__`` runs it
@@ -31,7 +37,7 @@ def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(
     importing torch."""
     probe = load_script("stage2_probe")
     monkeypatch.chdir(ROOT)
-    monkeypatch.setattr(sys, "argv", [str(ROOT / "scripts/stage2_probe.py"), override])
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "scripts/stage2_probe.py"), *arguments])
     monkeypatch.setattr(probe, "retrain", _no_training)
     monkeypatch.setattr(probe, "pretrain_backbone", _no_training)
     with pytest.raises(SystemExit) as stop:
@@ -41,6 +47,24 @@ def test_the_stage_ii_probe_takes_only_stage_ii_settings_of_the_right_type(
     errors = [line for line in stderr.splitlines()
               if line.startswith(("error: ", "stage2_probe.py: error: "))]
     assert len(errors) == 1 and needle in errors[0], stderr[-2000:]
+
+
+@pytest.mark.parametrize("part,kept", [("shape", slice(0, 4)), ("pose", slice(4, 8))])
+def test_half_of_the_embedding_term_keeps_the_gradient_of_its_entries_and_drops_the_rest(
+        part: str, kept: slice) -> None:
+    """``--embed-part``: the kept half's entries get exactly the gradient the whole L1 term gives
+    them, the other half's none, so the probe changes what is regressed and nothing else."""
+    probe = load_script("stage2_probe")
+    target = torch.randn(5, 8, generator=torch.Generator().manual_seed(0))
+    pred = torch.randn(5, 8, generator=torch.Generator().manual_seed(1), requires_grad=True)
+    embedding_loss(pred, target).backward()
+    whole = pred.grad.clone()
+    pred.grad = None
+    probe.half_embedding_loss(part)(pred, target).backward()
+    assert torch.equal(pred.grad[:, kept], whole[:, kept])
+    dropped = torch.ones(8, dtype=torch.bool)
+    dropped[kept] = False
+    assert not pred.grad[:, dropped].any() and whole[:, dropped].any()
 
 
 def _no_training(*args: object, **kwargs: object) -> None:

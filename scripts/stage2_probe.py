@@ -43,7 +43,6 @@ import torch.nn.functional as F
 from omegaconf import OmegaConf
 
 from shapepose import losses
-
 from shapepose.config import Config, from_container, load_params, validate
 from shapepose.data.prepared import load_prepared
 from shapepose.distributed import data_parallel
@@ -162,7 +161,7 @@ def main() -> None:
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
     print_table([(name, f["med_err_deg"], f["acc_pi6"], f["top1"])
                  for name, f in ((baseline, committed), (" ".join(settings), probe)) if f is not None])
-    if committed_test is not None:
+    if args.test:
         device = select_device()
         trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index)
         _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),

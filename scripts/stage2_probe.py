@@ -39,7 +39,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from omegaconf import OmegaConf
 
 from shapepose import losses
@@ -66,12 +65,14 @@ def print_table(rows: list[tuple[str, float, float, float]]) -> None:
 
 def half_embedding_loss(part: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
     """:func:`shapepose.losses.embedding_loss` over one half (``shape``: the first, ``pose``: the
-    second) of a disentangled embedding: the L1 over the kept entries, divided by all of them, so
-    each kept entry gets the gradient it gets in the whole term."""
+    second) of a disentangled embedding, halved: the L1 over the kept entries divided by all of
+    them, so each kept entry gets the gradient it gets in the whole term."""
+    whole = losses.embedding_loss
+
     def loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         half = pred.shape[1] // 2
         kept = slice(0, half) if part == "shape" else slice(half, None)
-        return 0.5 * F.l1_loss(pred[:, kept].float(), target[:, kept].float())
+        return 0.5 * whole(pred[:, kept], target[:, kept])
     return loss
 
 

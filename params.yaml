@@ -22,7 +22,7 @@ embedding:
   - entangled
   dim: 1024
   bins: 32
-  eval_every: 5
+  eval_every: 10
   lr: 0.003
   schedule: onecycle
   weight_decay: 0.0
@@ -30,7 +30,8 @@ embedding:
   shape_loss: ce
   triplet_margin: 1.0
   database_rotations: 32
-  epochs: 10
+  pose_hidden: 512
+  epochs: 30
   samples_per_epoch: 5000
   batch_size: 64
   eval_samples: 2000

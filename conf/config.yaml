@@ -42,6 +42,7 @@ embedding:
   shape_loss: ce
   triplet_margin: 1.0 # L2 margin of the triplet loss
   database_rotations: 0   # shape database: 0 = canonical pose (paper); K = mean over K random poses
+  pose_hidden: 0      # the pose head: 0 = linear in the pose vector; N = one hidden layer of N units
 
 # The shared initialisation of the regression backbone (`pretrain`): CAD-model classification on
 # the training images, standing in for ImageNet pretraining; 0 epochs = none (the paper starts from

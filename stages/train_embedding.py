@@ -39,7 +39,8 @@ def main() -> None:
                                  weight_decay=e.weight_decay, dropout=e.dropout,
                                  bce_reduction=cfg.bins.bce_reduction, shape_loss=e.shape_loss,
                                  triplet_margin=e.triplet_margin,
-                                 database_rotations=e.database_rotations)
+                                 database_rotations=e.database_rotations,
+                                 pose_hidden=e.pose_hidden)
     _, metrics, errors = train_embedding(settings, rotator, bins, voxel_categories("data/voxels"),
                                          f"models/embedding/{embedding}",
                                          f"metrics/train/embedding/{embedding}", ranks,

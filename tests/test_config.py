@@ -189,6 +189,7 @@ def test_stage_i_scripts_reject_a_bad_embedding(argv: list[str]) -> None:
     ("regressor", "triplet_margin", 0.0, "> 0"),
     ("retrieval", "index", "annoy", "one of ('exact', 'flat', 'ivf', 'hnsw', 'auto')"),
     ("synth", "models_per_category", 0, "null (PASCAL3D+'s counts times synth.cad_scale) or >= 1"),
+    ("embedding", "pose_hidden", -1, ">= 0 (0: a linear pose head)"),
 ])
 def test_large_database_keys_reject_unknown_values_in_one_line(tmp_path: Path, section: str, key: str,
                                                                value: Any, expected: str) -> None:

@@ -56,6 +56,22 @@ def test_without_classifier_the_network_has_no_shape_logits() -> None:
     assert EmbeddingNet(**net.constructor_args()).shape_head is None
 
 
+@pytest.mark.parametrize("pose_hidden", [0, 16])
+def test_the_pose_head_is_linear_in_the_pose_vector_only_without_a_hidden_layer(pose_hidden: int) -> None:
+    torch.manual_seed(0)
+    net = EmbeddingNet("disentangled", n_shapes=5, n_bins=8, dim=64, pose_hidden=pose_hidden).eval()
+    head = lambda pose: net.bin_head(net.pose_features(pose))  # noqa: E731
+    a, b, zero = torch.randn(4, 32), torch.randn(4, 32), torch.zeros(4, 32)
+    affine = torch.allclose(head(a) + head(b) - head(zero), head(a + b), atol=1e-5)
+    assert affine == (pose_hidden == 0)
+    vol = (torch.rand(2, 1, 32, 32, 32) > 0.8).float()
+    rebuilt = EmbeddingNet(**net.constructor_args())
+    rebuilt.load_state_dict(net.state_dict())
+    assert torch.equal(rebuilt.eval()(vol)["bin_logits"], net(vol)["bin_logits"])
+    with pytest.raises(ValueError, match="pose_hidden"):
+        EmbeddingNet("disentangled", n_shapes=5, n_bins=8, dim=64, pose_hidden=-1)
+
+
 def test_triplet_epochs_hold_pairs_of_one_model_under_two_rotations() -> None:
     ids, R, _ = epoch_samples(n_shapes=7, count=64, seed=0, epoch=3, pairs=True)
     assert torch.equal(ids[0::2], ids[1::2])
@@ -151,7 +167,8 @@ def test_training_stage_outputs_and_determinism(trained: dict[str, Path]) -> Non
     for embedding in ("disentangled", "entangled"):
         state = torch.load(root / f"models/embedding/{embedding}/model.pt", weights_only=True)
         assert state["extra"]["constructor"] == {"embedding": embedding, "n_shapes": 4, "n_bins": 8,
-                                                 "dim": 64, "dropout": False, "classifier": True}
+                                                 "dim": 64, "dropout": False, "classifier": True,
+                                                 "pose_hidden": 512}
         assert not (root / f"checkpoints/train_embedding/{embedding}.pt").exists()  # removed
         assert (root / f"reports/figures/pose_independence_{embedding}.png").is_file()
         assert (root / f"metrics/train/embedding/{embedding}/metrics.json").is_file()

@@ -94,7 +94,8 @@ def test_the_regressor_fits_the_pose_of_its_training_objects(overfitted: dict) -
 
 
 @pytest.mark.slow
-def test_the_embedding_pose_head_fits_a_handful_of_models() -> None:
+@pytest.mark.parametrize("pose_hidden", [0, 512], ids=["linear (paper)", "hidden layer (cpu profile)"])
+def test_the_embedding_pose_head_fits_a_handful_of_models(pose_hidden: int) -> None:
     torch.manual_seed(0)
     models = [build_model(c, 0) for c in CATEGORIES]
     rotator = VolumeRotator.from_meshes([m.mesh() for m in models])
@@ -102,7 +103,8 @@ def test_the_embedding_pose_head_fits_a_handful_of_models() -> None:
     R = torch.as_tensor(random_rotations(len(ids), np.random.default_rng(0)), dtype=torch.float32)
     codec = RotationCodec(rotation_bins(32, "hopf"))
     volumes, (labels, deltas) = rotator(ids, R).contiguous(memory_format=LAYOUT), codec.encode(R)
-    net = EmbeddingNet("disentangled", len(models), 32, dim=256, dropout=False).to(memory_format=LAYOUT)
+    net = EmbeddingNet("disentangled", len(models), 32, dim=256, dropout=False,
+                       pose_hidden=pose_hidden).to(memory_format=LAYOUT)
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
     for _ in range(100):
         out = net(volumes)

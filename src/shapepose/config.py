@@ -96,6 +96,7 @@ class EmbeddingConfig:
     shape_loss: str = MISSING
     triplet_margin: float = MISSING
     database_rotations: int = MISSING
+    pose_hidden: int = MISSING
 
 
 @dataclass
@@ -243,6 +244,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
            cfg.pretrain.epochs)
     _check(cfg.embedding.database_rotations >= 0, "embedding.database_rotations",
            ">= 0 (0: the canonical pose)", cfg.embedding.database_rotations)
+    _check(cfg.embedding.pose_hidden >= 0, "embedding.pose_hidden",
+           ">= 0 (0: a linear pose head)", cfg.embedding.pose_hidden)
     for section in ("embedding", "pretrain", "regressor"):
         part = getattr(cfg, section)
         _check(part.lr > 0, f"{section}.lr", "> 0", part.lr)

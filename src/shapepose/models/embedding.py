@@ -1,6 +1,10 @@
 """Stage I embedding network (paper §3.1): a VoxNet-style 3D CNN from a 32³ occupancy grid to a
 shape/pose embedding, with a shape classifier and a bin-and-delta pose head.
 
+The pose head is linear in the pose vector (``pose_hidden = 0``), or reads it through one hidden
+layer (``pose_hidden`` units, LeakyReLU): the embedding itself is linear in the pooled convolution
+features, so without the hidden layer the bin logits are one linear map of those features.
+
 ``disentangled``: the embedding splits into a shape half (read only by the shape classifier) and a
 pose half (read only by the pose head). ``entangled``: both heads read the whole embedding. Without
 the classifier (``classifier=False``, trained with a triplet loss on the shape vector instead) the
@@ -22,18 +26,20 @@ class EmbeddingNet(nn.Module):
     """VoxNet trunk -> ``dim`` embedding -> shape logits, N bin logits and N 6D deltas."""
 
     def __init__(self, embedding: str, n_shapes: int, n_bins: int, dim: int = 1024,
-                 dropout: bool = True, classifier: bool = True):
+                 dropout: bool = True, classifier: bool = True, pose_hidden: int = 0):
         """``dropout``: VoxNet's dropout after each block (0.2, 0.3); without it the same trunk
         learns pose faster from the endless online rotations, which cannot be overfitted.
         ``classifier``: the shape classifier head (the paper's cross-entropy); none for a triplet
-        loss."""
+        loss. ``pose_hidden``: the pose head's hidden layer width (0: a linear head)."""
         super().__init__()
         if embedding not in EMBEDDING_KINDS:
             raise ValueError(f"embedding must be one of {EMBEDDING_KINDS}, got {embedding!r}")
         if dim < 2 or dim % 2:
             raise ValueError(f"embedding dim must be an even number >= 2, got {dim}")
+        if pose_hidden < 0:
+            raise ValueError(f"pose_hidden must be >= 0, got {pose_hidden}")
         self.embedding, self.n_shapes, self.n_bins, self.dim = embedding, n_shapes, n_bins, dim
-        self.dropout, self.classifier = bool(dropout), bool(classifier)
+        self.dropout, self.classifier, self.pose_hidden = bool(dropout), bool(classifier), int(pose_hidden)
         self.trunk = nn.Sequential(
             nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
@@ -42,13 +48,17 @@ class EmbeddingNet(nn.Module):
         )
         head_in = dim // 2 if embedding == "disentangled" else dim
         self.shape_head = nn.Linear(head_in, n_shapes) if classifier else None
-        self.bin_head = nn.Linear(head_in, n_bins)
-        self.delta_head = nn.Linear(head_in, n_bins * 6)
+        self.pose_features = (nn.Sequential(nn.Linear(head_in, pose_hidden), nn.LeakyReLU(0.1))
+                              if pose_hidden else nn.Identity())
+        pose_in = pose_hidden or head_in
+        self.bin_head = nn.Linear(pose_in, n_bins)
+        self.delta_head = nn.Linear(pose_in, n_bins * 6)
 
     def constructor_args(self) -> dict:
         """The arguments that rebuild this network (stored with its weights)."""
         return {"embedding": self.embedding, "n_shapes": self.n_shapes, "n_bins": self.n_bins,
-                "dim": self.dim, "dropout": self.dropout, "classifier": self.classifier}
+                "dim": self.dim, "dropout": self.dropout, "classifier": self.classifier,
+                "pose_hidden": self.pose_hidden}
 
     def embed(self, volume: torch.Tensor) -> torch.Tensor:
         """(B,1,32,32,32) occupancy -> (B, dim) embedding."""
@@ -68,7 +78,7 @@ class EmbeddingNet(nn.Module):
         """embedding (B,dim), shape_logits (B,n_shapes; with the classifier only), bin_logits
         (B,N), sixd (B,N,6)."""
         emb = self.embed(volume)
-        pose = self.pose_vector(emb)
+        pose = self.pose_features(self.pose_vector(emb))
         out = {"embedding": emb, "bin_logits": self.bin_head(pose),
                "sixd": self.delta_head(pose).view(-1, self.n_bins, 6)}
         if self.shape_head is not None:

@@ -85,6 +85,7 @@ class EmbeddingSettings:
     triplet_margin: float
     database_rotations: int
     eval_every: int = 1     # held-out evaluation after every this many epochs, and after the last
+    pose_hidden: int = 0    # the pose head's hidden layer (0: linear), models.embedding.EmbeddingNet
 
     def fingerprint(self, n_shapes: int, bins: np.ndarray) -> str:
         payload = json.dumps({**asdict(self), "n_shapes": n_shapes}, sort_keys=True).encode()
@@ -281,7 +282,8 @@ def train_embedding(settings: EmbeddingSettings, rotator: VolumeRotator, bins: n
     n_shapes, device = rotator.n_shapes, ranks.device
     torch.manual_seed(settings.seed)
     model = EmbeddingNet(settings.embedding, n_shapes, len(bins), settings.dim,
-                         settings.dropout, classifier=settings.shape_loss == "ce").to(device, memory_format=LAYOUT)
+                         settings.dropout, classifier=settings.shape_loss == "ce",
+                         pose_hidden=settings.pose_hidden).to(device, memory_format=LAYOUT)
     optimizer = make_optimizer(model, settings.lr, settings.weight_decay)
     codec = RotationCodec(bins, settings.alpha, settings.beta_deg).to(device)
     fingerprint = settings.fingerprint(n_shapes, bins)

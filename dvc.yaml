@@ -247,6 +247,7 @@ stages:
         - src/shapepose/models/regression.py
         - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
+        - src/shapepose/retrieval_metric.py
         - src/shapepose/runtime.py
         - src/shapepose/train/batches.py
         - src/shapepose/train/epoch_log.py
@@ -298,6 +299,7 @@ stages:
         - src/shapepose/models/regression.py
         - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
+        - src/shapepose/retrieval_metric.py
         - src/shapepose/runtime.py
         - models/regressor/${key}
         - data/prepared/instances.parquet

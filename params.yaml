@@ -87,6 +87,7 @@ regressor:
   batch_size: 64
 retrieval:
   index: auto
+  metric: mahalanobis
 report:
   qualitative_variant: full-b32
 data:

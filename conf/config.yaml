@@ -85,8 +85,11 @@ regressor:
 
 # Shape retrieval in `evaluate`: exact (brute force, torch) | flat (faiss, exact) | ivf | hnsw
 # (faiss, approximate) | auto (exact up to shapepose.retrieval_index.AUTO_EXACT_MAX models, hnsw above).
+# metric: l2 (the paper: the nearest database embedding) | mahalanobis (the same search under the
+# covariance of the regression's residuals on the training images, fitted by train_regressor).
 retrieval:
   index: auto
+  metric: l2
 
 report:
   qualitative_variant: full-b32

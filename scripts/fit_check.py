@@ -69,7 +69,8 @@ def main() -> None:
           f"training objects, validation: {len(val_rows)} held-out objects, no augmentation.\n")
     print("| Variant | fit | validation | test |\n|---|---|---|---|")
     for variant in variants:
-        trained = load_regressor(Path("models/regressor") / variant, device, cfg.retrieval.index)
+        trained = load_regressor(Path("models/regressor") / variant, device, cfg.retrieval.index,
+                                 cfg.retrieval.metric)
         row = [_figures(_scored(predict_rows(trained, data, rows, cfg.regressor.batch_size, dtype,
                                              device), categories))
                for rows in (fit_rows, val_rows)]

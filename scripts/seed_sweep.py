@@ -50,7 +50,8 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
                     Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant,
                     data_parallel(1, cfg.device.workers))
     device = select_device()
-    _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index), data,
+    _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index,
+                                                 cfg.retrieval.metric), data,
                                   list(cfg.data.categories), cfg.regressor.batch_size,
                                   resolve_dtype(cfg.device.precision, device), device)
     with atomic_path(out) as tmp:

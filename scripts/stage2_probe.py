@@ -164,7 +164,8 @@ def main() -> None:
                  for name, f in ((baseline, committed), (" ".join(settings), probe)) if f is not None])
     if args.test:
         device = select_device()
-        trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index)
+        trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index,
+                                 cfg.retrieval.metric)
         _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
                                       list(cfg.data.categories), cfg.regressor.batch_size,
                                       resolve_dtype(cfg.device.precision, device), device)

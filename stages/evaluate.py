@@ -27,7 +27,8 @@ def main() -> None:
     row = variant_of(cfg, args.variant)
     set_threads(cfg.device.workers)
     device = select_device()
-    trained = load_regressor(Path("models/regressor") / args.variant, device, cfg.retrieval.index)
+    trained = load_regressor(Path("models/regressor") / args.variant, device, cfg.retrieval.index,
+                             cfg.retrieval.metric)
     dtype = resolve_dtype(cfg.device.precision, device)
     categories = list(cfg.data.categories)
     data = load_prepared(PREPARED)

@@ -1,5 +1,5 @@
 """Imports only run downward: plumbing (the runtime among it: device, threads, the GPU pool), then
-geometry, retrieval indices and data, then the networks and what both training and evaluation share
+geometry, retrieval indices and metrics, and data, then the networks and what both training and evaluation share
 (decoding, checkpoints, data-parallel processes), then training and evaluation side by side, then
 reporting and the command line. Within a level a module imports only from its own package.
 """
@@ -16,7 +16,7 @@ from import_graph import ROOT, imported_modules, module_name, project_modules
 LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose", "shapepose.errors", "shapepose.atomic", "shapepose.categories", "shapepose.parallel"),
     ("shapepose.config", "shapepose.compose", "shapepose.timing", "shapepose.runtime",
-     "shapepose.geometry", "shapepose.retrieval_index"),
+     "shapepose.geometry", "shapepose.retrieval_index", "shapepose.retrieval_metric"),
     ("shapepose.data",),
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
      "shapepose.checkpoint", "shapepose.distributed"),

@@ -29,6 +29,7 @@ BCE_REDUCTIONS = ("mean", "sum")            # shapepose.losses.rotation_bin_loss
 TRAIN_LOOKS = ("default", "randomized")     # shapepose.synth.looks: the training split's look
 SHAPE_LOSSES = ("ce", "triplet")            # shapepose.losses: shape_loss | triplet losses
 INDEX_KINDS = ("exact", "flat", "ivf", "hnsw", "auto")  # shapepose.retrieval_index
+RETRIEVAL_METRICS = ("l2", "mahalanobis")  # shapepose.retrieval_metric
 
 
 @dataclass
@@ -152,9 +153,11 @@ class Variant:
 
 @dataclass
 class RetrievalConfig:
-    """How evaluation searches the shape database (``shapepose.retrieval_index``)."""
+    """How evaluation searches the shape database (``shapepose.retrieval_index``) and under which
+    distance (``shapepose.retrieval_metric``)."""
 
     index: str = MISSING
+    metric: str = MISSING
 
 
 @dataclass
@@ -264,6 +267,8 @@ def validate(cfg: Config, check_root: bool = False) -> None:
            "each model under two rotations)", cfg.embedding.batch_size)
     _check(cfg.retrieval.index in INDEX_KINDS, "retrieval.index", f"one of {INDEX_KINDS}",
            cfg.retrieval.index)
+    _check(cfg.retrieval.metric in RETRIEVAL_METRICS, "retrieval.metric",
+           f"one of {RETRIEVAL_METRICS}", cfg.retrieval.metric)
     for name, weight in dataclasses.asdict(cfg.regressor.loss_weights).items():
         _check(weight >= 0, f"regressor.loss_weights.{name}", ">= 0", weight)
     r = cfg.regressor

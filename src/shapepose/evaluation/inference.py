@@ -17,6 +17,7 @@ from shapepose.checkpoint import load_checkpoint
 from shapepose.decoding import Decoder
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.retrieval_metric import load_metric
 
 
 @dataclass
@@ -31,11 +32,12 @@ class TrainedRegressor:
     n_shapes: int
 
 
-def load_regressor(model_dir: str | Path, device: torch.device, index: str = "exact"
-                   ) -> TrainedRegressor:
-    """Load ``model_dir/model.pt`` (+ ``bins.npy``, ``shape_db.npy``, ``meta.json``); its shape
-    database is searched through a retrieval index of kind ``index``
-    (:mod:`shapepose.retrieval_index`)."""
+def load_regressor(model_dir: str | Path, device: torch.device, index: str = "exact",
+                   metric: str = "l2") -> TrainedRegressor:
+    """Load ``model_dir/model.pt`` (+ ``bins.npy``, ``shape_db.npy``, ``meta.json``, and for the
+    ``mahalanobis`` metric ``retrieval_metric.npz``); its shape database is searched through a
+    retrieval index of kind ``index`` (:mod:`shapepose.retrieval_index`) under ``metric``
+    (:mod:`shapepose.retrieval_metric`; a variant without an embedding has nothing to search)."""
     model_dir = Path(model_dir)
     meta_path = model_dir / "meta.json"
     if not meta_path.is_file():
@@ -46,15 +48,17 @@ def load_regressor(model_dir: str | Path, device: torch.device, index: str = "ex
     model = RegressionNet(spec)
     load_checkpoint(model_dir / "model.pt", model)
     model.eval().to(device)
-    shape_db = None
+    shape_db, whitening = None, None
     if (model_dir / "shape_db.npy").is_file():
         shape_db = torch.from_numpy(np.load(model_dir / "shape_db.npy"))
+        whitening = load_metric(model_dir, metric)
     decoder = Decoder(
         rotation=RotationCodec(np.load(model_dir / "bins.npy"), meta["alpha"], meta["beta_deg"]),
         translation=TranslationCodec.from_dict(meta["translation"]),
         shape_db=shape_db,
         retrieval_slice=tuple(meta["retrieval_slice"]),
         index=index,
+        whitening=whitening,
     ).to(device)
     return TrainedRegressor(model=model, decoder=decoder, image_size=int(meta["image_size"]),
                             variant=meta["variant"], cad_fingerprint=meta["cad_fingerprint"],

@@ -7,7 +7,9 @@ negative over the whole database; the network then has no classifier) + L_bin_r 
 + L_delta_t (Huber on the residual), each term weighted by ``regressor.loss_weights`` (the paper: all
 1). Box jitter and blur as in the paper; AdamW with a constant or one-cycle learning rate
 (:mod:`shapepose.train.schedule`), the backbone initialised from the shared ``pretrain`` stage when
-it ran. Validation on a held-out part of the training split after every epoch, logged with DVCLive
+it ran. After the last epoch, for a variant with an embedding, the metric of
+:mod:`shapepose.retrieval_metric` is fitted on the training images' predictions (no augmentation)
+and written beside the model. Validation on a held-out part of the training split after every epoch, logged with DVCLive
 (:class:`EpochLog`); resumable checkpoints: the augmentation of epoch ``e`` depends on (seed, e)
 only, so a resumed run ends with the weights and logs of an uninterrupted one. Throughput goes to
 the timing log only. Data-parallel over the ranks of :mod:`shapepose.distributed`: each trains on
@@ -41,9 +43,10 @@ from shapepose.geometry.pose_error import pose_figures
 from shapepose.geometry.rotations import geodesic_deg
 from shapepose.geometry.so3_grid import read_bins
 from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.retrieval_metric import FILE as METRIC_FILE, ResidualWhitening, fit_whitening
 from shapepose.runtime import autocast, dtype_name, resolve_dtype, seed_everything
 from shapepose.timing import write_timing
-from shapepose.train.batches import BatchMaker, split_train_val
+from shapepose.train.batches import BatchMaker, ImageMaker, split_train_val
 from shapepose.train.epoch_log import EpochLog
 from shapepose.train.pretrain import load_pretrained_backbone
 from shapepose.train.schedule import learning_rate, make_optimizer, set_learning_rate
@@ -127,6 +130,25 @@ def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.
     model.train()
     err, ok = np.concatenate(errs), np.concatenate(correct)
     return {**pose_figures(err), "top1": float(ok.mean())}
+
+
+@torch.no_grad()
+def fit_retrieval_metric(model: RegressionNet, data: Prepared, targets: Targets, rows: np.ndarray,
+                         image_size: int, batch_size: int, dtype: torch.dtype | None,
+                         device: torch.device) -> ResidualWhitening:
+    """The Mahalanobis metric of the trained ``model``'s retrieval vectors on ``rows`` (the
+    training rows, no augmentation) against their models' database vectors."""
+    make = ImageMaker(data, image_size, 0.0, 0.0, device)
+    part = slice(*targets.retrieval_slice)
+    model.eval()
+    vectors = []
+    for start in range(0, len(rows), batch_size):
+        images, _ = make(rows[start:start + batch_size], None)
+        with autocast(device, dtype):
+            vectors.append(model(images)["embedding"].float()[:, part].cpu())
+    model.train()
+    ids = torch.from_numpy(data.table["shape_id"].to_numpy(np.int64)[rows])
+    return fit_whitening(torch.cat(vectors), ids, torch.from_numpy(targets.shape_db[:, part]))
 
 
 def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
@@ -233,7 +255,21 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     if ranks.main:
         if resumed and not val and len(val_rows):  # resumed after the last epoch
             val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
-        write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size)
+        whitening, fitted = None, {}
+        if targets is not None:
+            whitening = fit_retrieval_metric(model, data, targets, train_rows, rc.image_size,
+                                             rc.batch_size, dtype, device)
+            fitted = {"fitted_on": len(train_rows), "dims": int(whitening.whiten.shape[0])}
+            if len(val_rows):
+                under_metric = Decoder(rotation, translation, decoder.shape_db, decoder.retrieval_slice,
+                                       whitening=whitening.to(device))
+                fitted["val_top1"] = {"l2": val["top1"], "mahalanobis": validate(
+                    model, make, under_metric, val_rows, rc.batch_size, dtype)["top1"]}
+            print(f"{variant}: retrieval metric fitted on {len(train_rows)} training objects"
+                  + (f", validation Top-1 {fitted['val_top1']['l2']:.3f} (L2) -> "
+                     f"{fitted['val_top1']['mahalanobis']:.3f} (Mahalanobis)" if len(val_rows) else ""))
+        write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size,
+                    whitening, fitted)
         log.finish()
         write_timing(STAGE, variant, {"images_per_s": images_per_s, "precision": dtype_name(dtype),
                                          "resumed_after_epoch": start_epoch})
@@ -244,8 +280,10 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
 
 def write_model(out_dir: Path, model: RegressionNet, spec: RegressorSpec, cfg: Config, variant: str,
                 bins: np.ndarray, translation: TranslationCodec, targets: Targets | None,
-                data: Prepared, image_size: int) -> None:
-    """Write a self-contained model directory (what ``evaluate`` and ``predict`` load)."""
+                data: Prepared, image_size: int, whitening: ResidualWhitening | None = None,
+                fitted: dict | None = None) -> None:
+    """Write a self-contained model directory (what ``evaluate`` and ``predict`` load); with a
+    ``whitening``, its retrieval metric and (``fitted``) what it was fitted on, in ``meta.json``."""
     meta = {
         "variant": variant, "spec": spec.to_dict(), "image_size": image_size,
         "alpha": cfg.bins.alpha, "beta_deg": cfg.bins.beta_deg,
@@ -255,9 +293,13 @@ def write_model(out_dir: Path, model: RegressionNet, spec: RegressorSpec, cfg: C
         "crop_size": cfg.prepare.crop_size, "crop_margin": cfg.prepare.crop_margin,
         "precision": cfg.device.precision, "shape_loss": "ce" if spec.classifier else "triplet",
     }
+    if fitted:
+        meta["retrieval_metric"] = fitted
     with atomic_path(out_dir, directory=True) as tmp:
         save_checkpoint(tmp / "model.pt", model, None, cfg.regressor.epochs)
         np.save(tmp / "bins.npy", bins)
         if targets is not None:
             np.save(tmp / "shape_db.npy", targets.shape_db)
+        if whitening is not None:
+            whitening.save(tmp / METRIC_FILE)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")

@@ -9,9 +9,11 @@ per split (all objects, not class means):
   the object's own model in its own pose), of the target to its model's database vector, and the
   median distance from a database vector to the nearest other model's;
 - Top-1 of the target itself (what a perfect regression would reach), and of the prediction by L2
-  (the method: `shapepose.decoding`) and by cosine distance, each against the committed database
+  (the paper's search) and by cosine distance, each against the committed database
   (`embedding.database_rotations` random poses averaged) and against the mean of the targets over
-  the training objects (the training split's poses averaged); Top-1 by the classifier head.
+  the training objects (the training split's poses averaged); by the Mahalanobis metric the model
+  was fitted with (`shapepose.retrieval_metric`, against the committed database); Top-1 by the
+  classifier head.
 
 Run after `dvc repro`: `python scripts/retrieval_check.py [--variants full-b32]` (it shares
 `scripts/fit_check.py`'s set-up).
@@ -30,6 +32,7 @@ from fit_check import committed_workspace
 from shapepose.data.targets import read_targets
 from shapepose.evaluation.inference import load_regressor
 from shapepose.retrieval_index import nearest_shapes
+from shapepose.retrieval_metric import FILE as METRIC_FILE, ResidualWhitening, load_metric
 from shapepose.runtime import autocast
 from shapepose.train.batches import ImageMaker
 
@@ -49,21 +52,31 @@ def predicted(model: torch.nn.Module, make: ImageMaker, rows: np.ndarray, part: 
     return torch.cat(vectors), (torch.cat(probs) if probs else None)
 
 
-def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosine: bool = False) -> float:
-    """Fraction of queries whose nearest database row is their own model, by the method's exact L2
-    search (:func:`nearest_shapes`), or by cosine distance (the same search on unit vectors)."""
+def nearest(queries: torch.Tensor, database: torch.Tensor, cosine: bool = False,
+            whitening: ResidualWhitening | None = None) -> np.ndarray:
+    """The nearest database row of each query by exact L2 search (:func:`nearest_shapes`), by cosine
+    distance (the same search on unit vectors) or under a fitted ``whitening``."""
     if cosine:
         queries, database = F.normalize(queries, dim=1), F.normalize(database, dim=1)
-    nearest, _ = nearest_shapes(queries, database, k=1)
-    return float((nearest[:, 0].numpy() == truth).mean())
+    if whitening is not None:
+        queries, database = whitening.queries(queries), whitening.database(database)
+    return nearest_shapes(queries, database, k=1)[0][:, 0].numpy()
+
+
+def top1(queries: torch.Tensor, database: torch.Tensor, truth: np.ndarray, cosine: bool = False,
+         whitening: ResidualWhitening | None = None) -> float:
+    """Fraction of queries whose nearest database row (:func:`nearest`) is their own model."""
+    return float((nearest(queries, database, cosine, whitening) == truth).mean())
 
 
 def hedging(query: torch.Tensor, target: torch.Tensor, probs: torch.Tensor, database: torch.Tensor,
-            truth: np.ndarray) -> list[str]:
+            truth: np.ndarray, whitening: ResidualWhitening | None = None) -> list[str]:
     """Table rows: the objects in thirds by the classifier's confidence, then the concentration of
-    the answers (see the module docstring)."""
+    the answers (see the module docstring); with a ``whitening``, a last column and share for the
+    search under it."""
     confidence, choice = probs.max(1)
-    by_embedding = nearest_shapes(query, database, k=1)[0][:, 0].numpy()
+    by_embedding = nearest(query, database)
+    by_metric = None if whitening is None else nearest(query, database, whitening=whitening)
     expected = probs @ database
     rows = []
     for third, members in enumerate(np.array_split(np.argsort(confidence.numpy()), 3)):
@@ -72,15 +85,17 @@ def hedging(query: torch.Tensor, target: torch.Tensor, probs: torch.Tensor, data
                  f"{float((choice[m].numpy() == truth[members]).mean()):.3f}",
                  f"{float((by_embedding[members] == truth[members]).mean()):.3f}",
                  f"{float((query[m] - target[m]).norm(dim=1).mean()):.1f}",
-                 f"{float((query[m] - expected[m]).norm(dim=1).mean()):.1f}"]
+                 f"{float((query[m] - expected[m]).norm(dim=1).mean()):.1f}",
+                 "–" if by_metric is None else f"{float((by_metric[members] == truth[members]).mean()):.3f}"]
         rows.append(f"| {('low', 'middle', 'high')[third]} | {len(members)} | " + " | ".join(cells) + " |")
 
     def top_share(answers: np.ndarray) -> str:
         counts = np.bincount(answers, minlength=len(database))
         return f"{np.sort(counts)[-8:].sum() / len(answers):.2f}"
 
-    rows.append(f"| the 8 most-chosen models' share: embedding {top_share(by_embedding)}, classifier "
-                f"{top_share(choice.numpy())}, true models {top_share(truth)} | | | | | | |")
+    rows.append(f"| the 8 most-chosen models' share: embedding {top_share(by_embedding)}, "
+                + ("" if by_metric is None else f"embedding (Mahalanobis) {top_share(by_metric)}, ")
+                + f"classifier {top_share(choice.numpy())}, true models {top_share(truth)} | | | | | | | |")
     return rows
 
 
@@ -95,7 +110,9 @@ def main() -> None:
         embedding = cfg.variants[variant].embedding
         targets = read_targets(Path("data/targets") / embedding, len(data.table), data.n_shapes)
         part = targets.shape_slice
-        trained = load_regressor(Path("models/regressor") / variant, device)
+        model_dir = Path("models/regressor") / variant
+        trained = load_regressor(model_dir, device)
+        metric = load_metric(model_dir, "mahalanobis") if (model_dir / METRIC_FILE).is_file() else None
         make = ImageMaker(data, trained.image_size, 0.0, 0.0, device)
         database = torch.from_numpy(targets.shape_db[:, part])
         ids = torch.from_numpy(shape_id[train_rows])
@@ -105,8 +122,9 @@ def main() -> None:
         print(f"## {variant} ({embedding}, retrieval slice {part.start}:{part.stop}; database "
               f"nearest-other-model distance, median {float(gaps.median()):.1f})\n")
         print("| split | n | prediction→target | target→database | Top-1 target | L2 database "
-              "| cosine database | L2 training poses | cosine training poses | classifier |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+              "| cosine database | L2 training poses | cosine training poses | Mahalanobis database "
+              "| classifier |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         hedged: dict[str, list[str]] = {}
         for name, rows in (("validation", val_rows), ("test", test_rows)):
             query, probs = predicted(trained.model, make, rows, part, cfg.regressor.batch_size, dtype)
@@ -116,15 +134,16 @@ def main() -> None:
                      f"{top1(target, database, truth):.3f}",
                      *(f"{top1(query, db, truth, cosine):.3f}" for db in (database, posed)
                        for cosine in (False, True)),
+                     "–" if metric is None else f"{top1(query, database, truth, whitening=metric):.3f}",
                      "–" if probs is None else f"{float((probs.argmax(1).numpy() == truth).mean()):.3f}"]
             print(f"| {name} | {len(rows)} | " + " | ".join(cells) + " |")
             if probs is not None:
-                hedged[name] = hedging(query, target, probs, database, truth)
+                hedged[name] = hedging(query, target, probs, database, truth, metric)
         print()
         for name, lines in hedged.items():
             print(f"{name}, by the classifier's confidence:\n\n| third | n | confidence | Top-1 "
                   "classifier | Top-1 embedding (L2) | prediction→target | prediction→expected "
-                  "database vector |\n|---|---|---|---|---|---|---|")
+                  "database vector | Top-1 embedding (Mahalanobis) |\n|---|---|---|---|---|---|---|---|")
             print("\n".join(lines) + "\n")
 
 

@@ -33,7 +33,8 @@ def main() -> None:
     categories = list(cfg.data.categories)
     data = load_prepared(PREPARED)
     pred, metrics = evaluate_variant(trained, data, categories, cfg.regressor.batch_size, dtype, device)
-    method = "classifier" if row.embedding == "none" else "embedding"
+    method = ("classifier" if row.embedding == "none" else
+              "embedding" if cfg.retrieval.metric == "l2" else f"embedding ({cfg.retrieval.metric})")
     summary = {"variant": args.variant, "embedding": row.embedding, "bins": row.bins,
                "dataset": cfg.data.name, **metrics}
     summary["retrieval"] = {"method": method, **summary["retrieval"]}

@@ -188,6 +188,7 @@ def test_stage_i_scripts_reject_a_bad_embedding(argv: list[str]) -> None:
     ("regressor", "shape_loss", "contrastive", "one of ('ce', 'triplet')"),
     ("regressor", "triplet_margin", 0.0, "> 0"),
     ("retrieval", "index", "annoy", "one of ('exact', 'flat', 'ivf', 'hnsw', 'auto')"),
+    ("retrieval", "metric", "cosine", "one of ('l2', 'mahalanobis')"),
     ("synth", "models_per_category", 0, "null (PASCAL3D+'s counts times synth.cad_scale) or >= 1"),
     ("embedding", "pose_hidden", -1, ">= 0 (0: a linear pose head)"),
 ])

@@ -67,7 +67,12 @@ def test_smoke_pipeline_produces_every_product(smoke: Path) -> None:
         assert metrics["variant"] == variant and metrics["bins"] == row["bins"]
         assert metrics["n"]["test"] > 0
         assert 0.0 <= metrics["pose"]["pooled"]["acc_pi6"] <= 1.0
-        assert (tmp_path / "models/regressor" / variant / "model.pt").is_file()
+        model_dir = tmp_path / "models/regressor" / variant
+        assert (model_dir / "model.pt").is_file()
+        fitted = json.loads((model_dir / "meta.json").read_text()).get("retrieval_metric")
+        assert (model_dir / "retrieval_metric.npz").is_file() == (row["embedding"] != "none")
+        if row["embedding"] != "none":   # fitted on every training object, validated both ways
+            assert fitted["fitted_on"] > 0 and set(fitted["val_top1"]) == {"l2", "mahalanobis"}
     for embedding in params["embedding"]["kinds"]:
         assert (tmp_path / "metrics/embedding" / f"{embedding}.json").is_file()
     for table in ("pose_comparison", "retrieval_comparison", "pose_ablation", "error_analysis"):

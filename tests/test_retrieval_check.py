@@ -49,3 +49,25 @@ def test_the_answers_concentration_is_the_8_most_chosen_models_share() -> None:
     query = database[[0] * 10]
     shares = check.hedging(query, database[truth], probs, database, truth)[-1]
     assert "embedding 1.00, classifier 0.80, true models 0.80" in shares
+
+
+def test_the_search_under_a_fitted_metric_gets_its_own_column() -> None:
+    """Under the identity whitening the Mahalanobis column repeats the L2 one; under a whitening
+    whose mean undoes a shared offset of the predictions it retrieves what L2 misses; without a
+    metric the column is empty."""
+    check = load_script("retrieval_check")
+    from shapepose.retrieval_metric import ResidualWhitening
+    database = torch.tensor([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    truth = np.array([0, 1, 2, 3, 0, 1])
+    probs = torch.eye(4)[truth] * 0.6 + 0.1
+    query = database[truth] + 0.1
+    plain = check.hedging(query, database[truth], probs, database, truth)
+    assert all(_cells(row)[7] == "–" for row in plain[:3])
+    identity = check.hedging(query, database[truth], probs, database, truth,
+                             ResidualWhitening(torch.zeros(2), torch.eye(2)))
+    assert all(_cells(row)[7] == _cells(row)[4] for row in identity[:3])
+    assert "embedding (Mahalanobis) " in identity[-1]
+    offset = database[truth] + torch.tensor([6.0, 0.0])        # every prediction 6 to the right
+    assert check.top1(offset, database, truth) == 0.5           # models 0 and 2 go to 1 and 3
+    assert check.top1(offset, database, truth,
+                      whitening=ResidualWhitening(torch.tensor([6.0, 0.0]), torch.eye(2))) == 1.0

@@ -10,11 +10,10 @@ serves either metric. The covariance is singular: the predictions span the head'
 the database its own few directions, so directions whose residual variance is below ``RTOL`` times
 the largest are left out (the pseudo-inverse); over them every training object's residual is the same.
 
-Why (issue 11): the L1 regression hedges between the candidate models of an ambiguous image, and
-the residuals are far from isotropic; weighting the directions by how precisely the network regresses
-them is what the classifier head learns for itself. Chosen on the validation images
-(`python scripts/retrieval_check.py`); the database stays Stage I's, so a CAD model added to it is
-searched under the same metric.
+Why (issue 11): the regression's residuals are far from isotropic, and L2 weighs the directions
+the network regresses loosely as much as those it regresses precisely. Chosen on the validation
+images (`python scripts/retrieval_check.py` prints both searches); the database stays Stage I's, so
+a CAD model added to it is searched under the same metric (untested).
 """
 
 from __future__ import annotations
@@ -50,15 +49,18 @@ class ResidualWhitening:
         return vectors.to(self.whiten.dtype) @ self.whiten.T
 
     def to(self, device: torch.device) -> "ResidualWhitening":
+        """The same metric on ``device``."""
         return ResidualWhitening(self.mean.to(device), self.whiten.to(device))
 
     def save(self, path: Path) -> None:
+        """Write ``path`` (an ``.npz`` of ``mean`` and ``whiten``) atomically."""
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.savez(f, mean=self.mean.cpu().numpy(), whiten=self.whiten.cpu().numpy())
 
     @classmethod
     def load(cls, path: Path) -> "ResidualWhitening":
+        """Read what :meth:`save` wrote; a missing file or array is a :class:`DataError` naming it."""
         if not path.is_file():
             raise DataError(f"{path}: no fitted retrieval metric (retrieval.metric=mahalanobis needs "
                             "a regressor trained by this version: retrain it, or use the l2 metric)")

@@ -22,6 +22,7 @@ Run after `dvc repro`: `python scripts/retrieval_check.py [--variants full-b32]`
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,27 +30,45 @@ import torch
 import torch.nn.functional as F
 
 from fit_check import committed_workspace
-from shapepose.data.targets import read_targets
-from shapepose.evaluation.inference import load_regressor
+from shapepose.config import Config
+from shapepose.data.prepared import Prepared
+from shapepose.data.targets import Targets, read_targets
+from shapepose.evaluation.inference import TrainedRegressor, load_regressor
+from shapepose.models.regression import RegressionNet
 from shapepose.retrieval_index import nearest_shapes
 from shapepose.retrieval_metric import FILE as METRIC_FILE, ResidualWhitening, load_metric
 from shapepose.runtime import autocast
 from shapepose.train.batches import ImageMaker
 
 
+@dataclass
+class Predictions:
+    """What the network says about a set of rows: the retrieval slice of its predicted embedding,
+    its classifier's probabilities (None without a classifier) and its backbone features."""
+
+    vectors: torch.Tensor
+    probs: torch.Tensor | None
+    features: torch.Tensor
+
+
 @torch.no_grad()
-def predicted(model: torch.nn.Module, make: ImageMaker, rows: np.ndarray, part: slice,
-              batch_size: int, dtype: torch.dtype | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Retrieval slices of the predicted embeddings of ``rows`` and the classifier's probabilities."""
-    vectors, probs = [], []
-    for start in range(0, len(rows), batch_size):
-        images, _ = make(rows[start:start + batch_size], None)
-        with autocast(make.device, dtype):
-            out = model(images)
-        vectors.append(out["embedding"].float().cpu()[:, part])
-        if "shape_logits" in out:
-            probs.append(out["shape_logits"].float().softmax(1).cpu())
-    return torch.cat(vectors), (torch.cat(probs) if probs else None)
+def predicted(model: RegressionNet, make: ImageMaker, rows: np.ndarray, part: slice,
+              batch_size: int, dtype: torch.dtype | None) -> Predictions:
+    """The :class:`Predictions` of ``rows`` (no augmentation), the features taken by a hook on the
+    backbone so that the network runs once."""
+    vectors, probs, features = [], [], []
+    hook = model.backbone.register_forward_hook(lambda _m, _i, out: features.append(out.float().cpu()))
+    try:
+        for start in range(0, len(rows), batch_size):
+            images, _ = make(rows[start:start + batch_size], None)
+            with autocast(make.device, dtype):
+                out = model(images)
+            vectors.append(out["embedding"].float().cpu()[:, part])
+            if "shape_logits" in out:
+                probs.append(out["shape_logits"].float().softmax(1).cpu())
+    finally:
+        hook.remove()
+    return Predictions(torch.cat(vectors), torch.cat(probs) if probs else None, torch.cat(features))
 
 
 def nearest(queries: torch.Tensor, database: torch.Tensor, cosine: bool = False,
@@ -99,22 +118,51 @@ def hedging(query: torch.Tensor, target: torch.Tensor, probs: torch.Tensor, data
     return rows
 
 
+@dataclass
+class EmbeddingVariant:
+    """A committed variant with an embedding, loaded for these checks: its Stage I targets, model,
+    un-augmented crop maker and the retrieval slice of its shape database."""
+
+    embedding: str
+    targets: Targets
+    model_dir: Path
+    trained: TrainedRegressor
+    make: ImageMaker
+    database: torch.Tensor
+
+    @property
+    def part(self) -> slice:
+        """The retrieval slice of an embedding."""
+        return self.targets.shape_slice
+
+
+def load_variant(cfg: Config, data: Prepared, variant: str, device: torch.device) -> EmbeddingVariant:
+    """``variant``'s committed model (``models/regressor/<variant>``) and targets (``data/targets``)."""
+    embedding = cfg.variants[variant].embedding
+    targets = read_targets(Path("data/targets") / embedding, len(data.table), data.n_shapes)
+    model_dir = Path("models/regressor") / variant
+    trained = load_regressor(model_dir, device)
+    return EmbeddingVariant(embedding, targets, model_dir, trained,
+                            ImageMaker(data, trained.image_size, 0.0, 0.0, device),
+                            torch.from_numpy(targets.shape_db[:, targets.shape_slice]))
+
+
+def split_rows(data: Prepared, split: str) -> np.ndarray:
+    """The rows of ``split`` (every object, not only the default subset)."""
+    return np.flatnonzero((data.table["split"] == split).to_numpy())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32"])
     args = parser.parse_args()
     cfg, device, dtype, data, train_rows, val_rows = committed_workspace()
     shape_id = data.table["shape_id"].to_numpy(np.int64)
-    test_rows = np.flatnonzero((data.table["split"] == "test").to_numpy())
     for variant in args.variants:
-        embedding = cfg.variants[variant].embedding
-        targets = read_targets(Path("data/targets") / embedding, len(data.table), data.n_shapes)
-        part = targets.shape_slice
-        model_dir = Path("models/regressor") / variant
-        trained = load_regressor(model_dir, device)
-        metric = load_metric(model_dir, "mahalanobis") if (model_dir / METRIC_FILE).is_file() else None
-        make = ImageMaker(data, trained.image_size, 0.0, 0.0, device)
-        database = torch.from_numpy(targets.shape_db[:, part])
+        loaded = load_variant(cfg, data, variant, device)
+        embedding, targets, part, database = loaded.embedding, loaded.targets, loaded.part, loaded.database
+        metric = (load_metric(loaded.model_dir, "mahalanobis")
+                  if (loaded.model_dir / METRIC_FILE).is_file() else None)
         ids = torch.from_numpy(shape_id[train_rows])
         sums = torch.zeros_like(database).index_add_(0, ids, torch.from_numpy(targets.vectors[train_rows][:, part]))
         posed = sums / torch.bincount(ids, minlength=len(database)).clamp(min=1)[:, None].float()
@@ -126,8 +174,9 @@ def main() -> None:
               "| classifier |")
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         hedged: dict[str, list[str]] = {}
-        for name, rows in (("validation", val_rows), ("test", test_rows)):
-            query, probs = predicted(trained.model, make, rows, part, cfg.regressor.batch_size, dtype)
+        for name, rows in (("validation", val_rows), ("test", split_rows(data, "test"))):
+            pred = predicted(loaded.trained.model, loaded.make, rows, part, cfg.regressor.batch_size, dtype)
+            query, probs = pred.vectors, pred.probs
             target, truth = torch.from_numpy(targets.vectors[rows][:, part]), shape_id[rows]
             cells = [f"{float((query - target).norm(dim=1).mean()):.1f}",
                      f"{float((target - database[truth]).norm(dim=1).mean()):.1f}",

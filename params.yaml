@@ -2,7 +2,7 @@ seed: 0
 device:
   nproc: 1
   precision: auto
-  workers: 2
+  workers: 1
 bins:
   sizes:
   - 1

@@ -13,9 +13,15 @@ repository lock.
 
 Every stage keeps its own thread count (``device.workers``), so the bytes it writes are those of a
 serial run: the CPU kernels split their sums by thread count, and a stage run on fewer threads
-would not reproduce `dvc.lock`. Stages that run at once share the cores; their OpenMP threads wait
-passively (``OMP_WAIT_POLICY=PASSIVE``), so that an idle thread of one stage does not spin on a core
-the other needs. Each stage's output goes to ``--logs``/<stage>.log; ``--out`` writes the per-stage
+would not reproduce `dvc.lock`. So the cores are shared out by running fewer stages, never by
+giving one fewer threads: at most ``cores // device.workers`` stages run at once (at least one;
+:func:`stages_at_once`), and the runner says when that is fewer than ``--jobs``. Two stages of two
+threads each on two cores oversubscribe them: in fp32 that cost little (x1.2-1.3 the throughput of
+one), but in bf16 on a CPU with AMX two such ResNet trainings made 12-13 images/s each against 365
+for one alone (`benchmarks/bench_backbones.py`, two copies side by side), while two of one thread
+each made 393 and 396. The OpenMP threads of stages that run at once wait passively
+(``OMP_WAIT_POLICY=PASSIVE``), so that an idle thread of one stage does not spin on a core the
+other needs. Each stage's output goes to ``--logs``/<stage>.log; ``--out`` writes the per-stage
 wall times (with the training throughput of ``logs/timing/``) and the run's wall clock as Markdown.
 
 Before anything runs it stops, with one line, where ``params.yaml`` asks for bf16 autocast
@@ -195,6 +201,21 @@ def emulated_bf16(params: Path) -> str | None:
             "--allow-emulated-bf16 to run as asked.")
 
 
+def stages_at_once(jobs: int, params: Path, cores: int | None = None) -> tuple[int, str | None]:
+    """How many stages may run at once: ``jobs``, at most ``cores // device.workers`` of
+    ``params`` (this machine's usable cores by default; at least one; one thread a stage without
+    ``params``), and why it is fewer."""
+    settings = yaml.safe_load(params.read_text()) if params.is_file() else {}
+    workers = int((settings.get("device") or {}).get("workers", 1))
+    cores = cores or len(os.sched_getaffinity(0))
+    fit = max(1, cores // max(1, workers))
+    if jobs <= fit:
+        return jobs, None
+    return fit, (f"{fit} at a time instead of {jobs}: {params} gives each stage device.workers = "
+                 f"{workers} threads and this machine has {cores} cores, and stages side by side "
+                 "must not oversubscribe them (in bf16 on a CPU that slowed each one about 30x)")
+
+
 def throughput(timing_root: Path) -> dict[str, str]:
     """Per stage family, the range of per-epoch training throughput in the timing log, with the
     precision the runs trained in (``auto`` depends on the CPU)."""
@@ -237,10 +258,13 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
     if not args.allow_emulated_bf16 and (why := emulated_bf16(ROOT / "params.yaml")):
         parser.exit(2, f"repro: {why}\n")
+    jobs, fewer = stages_at_once(args.jobs, ROOT / "params.yaml")
     pipeline = Pipeline.read(ROOT)
     stages = pipeline.to_run(args.force)
-    scheduler = Scheduler(pipeline, stages, args.jobs, ROOT / args.logs, args.force)
-    scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {args.jobs} at a time"
+    scheduler = Scheduler(pipeline, stages, jobs, ROOT / args.logs, args.force)
+    if fewer and stages:
+        scheduler.say(fewer)
+    scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {jobs} at a time"
                   if stages else "every stage is up to date")
     try:
         jobs = scheduler.run()
@@ -251,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     scheduler.say(f"{len(ran)} stages ran, {sum(s for _, s in ran):.0f} s of stage time "
                   f"in {wall:.0f} s")
     if args.out:
-        text = table(ran, throughput(ROOT / "logs/timing"), wall, args.jobs)
+        text = table(ran, throughput(ROOT / "logs/timing"), wall, jobs)
         args.out.write_text(text)
         print(text)
 

@@ -13,7 +13,8 @@ difference, sqrt(s_a^2 / n + s_b^2 / n); otherwise *tie*. Writes `reports/seed_s
 `reports/seed_sweep_per_category.md`: the pose of the two embedding claims' variants per category,
 each difference called by the same rule (where a class-mean verdict comes from).
 
-Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2`
+Run after `dvc repro`: `python scripts/seed_sweep.py --seeds 1 2 [--jobs 2]` (``--jobs``: runs side by side, each
+in its own process on `device.workers` threads, so that they do not oversubscribe the cores).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -59,19 +62,38 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
     return metrics
 
 
+def run_seed_here(seed: int, variant: str, root: Path) -> dict:
+    """:func:`run_seed` in a worker process, which reads params and data itself."""
+    return run_seed(load_params(), load_prepared("data/prepared"), seed, variant, root)
+
+
+def run_all(base: Config, data: Prepared, seeds: list[int], variants: list[str], root: Path,
+            jobs: int) -> dict[str, list[dict]]:
+    """``variant -> [metrics of each seed]``, ``jobs`` runs at a time (each in its own process,
+    on ``device.workers`` threads: the bytes of a run do not depend on ``jobs``)."""
+    if jobs == 1:
+        return {v: [run_seed(base, data, s, v, root) for s in seeds] for v in variants}
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {v: [pool.submit(run_seed_here, s, v, root) for s in seeds] for v in variants}
+        return {v: [f.result() for f in fs] for v, fs in futures.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32", "noemb-b32",
                                                           "noemb-b1", "noemb-b576"])
     parser.add_argument("--root", type=Path, default=Path("experiments/seeds"))
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs at once, each on device.workers threads (2 on 2 cores at workers 1)")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
     base = load_params()
     data = load_prepared("data/prepared")
-    results: dict[str, list[dict]] = {}
-    for variant in args.variants:
-        results[variant] = [json.loads((Path("metrics/eval") / f"{variant}.json").read_text())]
-        results[variant] += [run_seed(base, data, s, variant, args.root) for s in args.seeds]
+    others = run_all(base, data, args.seeds, args.variants, args.root, args.jobs)
+    results = {variant: [json.loads((Path("metrics/eval") / f"{variant}.json").read_text()),
+                         *others[variant]] for variant in args.variants}
     seeds = [base.seed, *args.seeds]
     lines = [f"Stage II over seeds {seeds} (Stage I and the dataset from seed {base.seed}); class "
              "means on the default test set, mean ± std (n = {}).".format(len(seeds)), "",

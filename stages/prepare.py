@@ -18,6 +18,7 @@ from shapepose.data.instances import hold_out_categories, summarize
 from shapepose.data.meshes import write_cad_models
 from shapepose.data.prepared import check_same_cad, write_split
 from shapepose.errors import stage_main
+from shapepose.parallel import data_workers
 
 OUT_TABLE = Path("data/prepared/instances.parquet")
 OUT_CROPS = Path("data/prepared/crops.npy")
@@ -34,7 +35,7 @@ def main() -> None:
     reader = READERS[cfg.data.name]
     root, categories = cfg.data.root, cfg.data.categories
     crop = (cfg.prepare.crop_size, cfg.prepare.crop_margin)
-    workers = cfg.device.workers
+    workers = data_workers(cfg.device.workers)
     table, report = reader.load_instances_with_report(root, categories, workers)
     models = reader.load_cad_models(root, categories)
     counts = Counter(m.category for m in models)

@@ -12,6 +12,7 @@ import numpy as np
 from shapepose.atomic import atomic_path
 from shapepose.config import load_params
 from shapepose.errors import stage_main
+from shapepose.parallel import data_workers
 from shapepose.synth.generate import contact_sheet, flag_counts, generate_dataset, stats_markdown, write_png
 
 OUT = Path("data/synth")
@@ -40,11 +41,12 @@ def main() -> None:
         print(note.strip())
         return
     categories = list(cfg.data.categories)
+    workers = data_workers(cfg.device.workers)
     with atomic_path(OUT, directory=True) as tmp:
-        stats = generate_dataset(cfg.synth, categories, cfg.seed, tmp, cfg.device.workers)
+        stats = generate_dataset(cfg.synth, categories, cfg.seed, tmp, workers)
         sheets = [contact_sheet(stats, tmp, "train"), contact_sheet(stats, tmp, "test", label=False)]
     with atomic_path(OUT_SHIFTED, directory=True) as tmp:
-        shifted = generate_dataset(cfg.synth, categories, cfg.seed, tmp, cfg.device.workers, shifted=True)
+        shifted = generate_dataset(cfg.synth, categories, cfg.seed, tmp, workers, shifted=True)
         if shifted["images"]:
             sheets.append(contact_sheet(shifted, tmp, "test", "shifted split (own root)", label=False))
     sheet = np.concatenate(sheets, axis=1)

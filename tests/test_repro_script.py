@@ -141,3 +141,20 @@ def test_bf16_autocast_on_a_cpu_without_bf16_instructions_is_refused_before_any_
         return
     assert why is not None and str(params) in why and f"device.precision is {precision}" in why
     assert "-S device.precision=auto" in why and "--allow-emulated-bf16" in why
+
+
+@pytest.mark.parametrize("jobs,workers,cores,expected", [
+    (2, 1, 2, 2), (2, 2, 2, 1), (4, 2, 8, 4), (3, 4, 8, 2), (2, 8, 4, 1), (1, 1, 16, 1)])
+def test_stages_side_by_side_never_oversubscribe_the_cores(tmp_path: Path, jobs: int, workers: int,
+                                                           cores: int, expected: int) -> None:
+    """At most cores // device.workers stages at once (at least one), and the reason named when
+    that is fewer than asked: two stages of two threads on two cores ran bf16 training ~30x slower."""
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"seed": 0, "device": {"precision": "auto", "workers": workers}}))
+    at_once, why = repro.stages_at_once(jobs, params, cores)
+    assert at_once == expected
+    if expected < jobs:
+        assert why is not None and str(params) in why and f"device.workers = {workers}" in why
+        assert f"{cores} cores" in why
+    else:
+        assert why is None

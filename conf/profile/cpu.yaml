@@ -1,7 +1,8 @@
 # @package _global_
 # The default: the whole pipeline, all variants, budgeted at 30 minutes on 2 CPU cores; the measured times per host are in the README (Per-stage wall times).
 profile: cpu
-device: {precision: auto, workers: 2}
+# One thread a stage: `make repro` runs two stages side by side on the two cores (scripts/repro.py).
+device: {precision: auto, workers: 1}
 synth: {train_images: 20000, test_images: 900, width: 320, height: 240, max_objects: 3, cad_scale: 1,
         models_per_category: null, train_look: randomized, shifted_images: 600}
 prepare: {crop_size: 80, crop_margin: 0.15}

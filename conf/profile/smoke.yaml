@@ -4,7 +4,8 @@
 # scales with the database (voxelize, embed_targets, evaluate's retrieval, report), and two still leave
 # retrieval a choice within each category.
 profile: smoke
-device: {precision: auto, workers: 2}
+# One thread a stage: `make repro` runs two stages side by side on the two cores (scripts/repro.py).
+device: {precision: auto, workers: 1}
 synth: {train_images: 60, test_images: 30, width: 160, height: 120, max_objects: 2, cad_scale: 1,
         models_per_category: 2, train_look: randomized, shifted_images: 24}
 prepare: {crop_size: 48, crop_margin: 0.15}

@@ -8,11 +8,20 @@ asks for spawn; with one worker, or fewer than two items per worker, the map run
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+def data_workers(threads: int) -> int:
+    """Processes for a data stage (``synthesize``, ``prepare``): every core this process may run
+    on, at least ``threads`` (``device.workers``, the training stages' thread count). What the
+    stage writes does not depend on it (:func:`ordered_map`), so the data stages at the head of
+    the pipeline, which run with nothing beside them, use the whole machine."""
+    return max(threads, len(os.sched_getaffinity(0)))
 
 
 def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int, *, method: str = "fork",

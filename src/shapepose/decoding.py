@@ -41,6 +41,11 @@ class Decoder:
                 database = self.whitening.database(database)
             self.shape_index = build_index(database, self.index)
 
+    def under(self, whitening: ResidualWhitening) -> "Decoder":
+        """The same codecs, database and index kind, searched under ``whitening``."""
+        return Decoder(self.rotation, self.translation, self.shape_db, self.retrieval_slice,
+                       self.index, whitening)
+
     def to(self, device: torch.device) -> "Decoder":
         """Move the codecs and the database to ``device`` (in place); returns self."""
         self.rotation = self.rotation.to(device)

@@ -116,10 +116,13 @@ def shard_terms(terms: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
 
 @torch.no_grad()
 def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.ndarray,
-             batch_size: int, dtype: torch.dtype | None) -> dict[str, float]:
-    """MedErr, Acc_pi/6 and Top-1 retrieval on held-out training rows (no augmentation)."""
+             batch_size: int, dtype: torch.dtype | None,
+             under_metric: Decoder | None = None) -> dict[str, float]:
+    """MedErr, Acc_pi/6 and Top-1 retrieval on held-out training rows (no augmentation); with
+    ``under_metric`` (the same codecs and database, searched under the fitted metric), also its
+    Top-1 (``top1_mahalanobis``) from the same forward pass."""
     model.eval()
-    errs, correct = [], []
+    errs, correct, correct_metric = [], [], []
     for start in range(0, len(rows), batch_size):
         batch = make(rows[start:start + batch_size], None)
         with autocast(make.device, dtype):
@@ -127,9 +130,14 @@ def validate(model: RegressionNet, make: BatchMaker, decoder: Decoder, rows: np.
         pred = decode(out, decoder)
         errs.append(geodesic_deg(pred["rotation"].cpu().numpy(), batch["R"].cpu().numpy()))
         correct.append((pred["shape"] == batch["shape_id"]).cpu().numpy())
+        if under_metric is not None:
+            correct_metric.append((decode(out, under_metric)["shape"] == batch["shape_id"]).cpu().numpy())
     model.train()
     err, ok = np.concatenate(errs), np.concatenate(correct)
-    return {**pose_figures(err), "top1": float(ok.mean())}
+    figures = {**pose_figures(err), "top1": float(ok.mean())}
+    if under_metric is not None:
+        figures["top1_mahalanobis"] = float(np.concatenate(correct_metric).mean())
+    return figures
 
 
 @torch.no_grad()
@@ -215,6 +223,7 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
     total_steps = rc.epochs * steps_per_epoch
     model.train()
     val: dict[str, float] = {}
+    whitening, metric_top1 = None, None
     images_per_s = []
     for epoch in range(start_epoch, rc.epochs):
         epoch_rng = np.random.default_rng([cfg.seed, epoch])
@@ -244,8 +253,13 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
         if ranks.main:
             values = {f"train/{k}": totals[i] / steps_per_epoch for i, k in enumerate(LOSS_NAMES)}
             values["train/loss"] = totals[-1] / steps_per_epoch
+            if targets is not None and epoch + 1 == rc.epochs:
+                whitening = fit_retrieval_metric(model, data, targets, train_rows, rc.image_size,
+                                                 rc.batch_size, dtype, device)
             if len(val_rows):
-                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
+                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype,
+                               None if whitening is None else decoder.under(whitening.to(device)))
+                metric_top1 = val.pop("top1_mahalanobis", None)
                 values.update({f"val/{k}": v for k, v in val.items()})
             log.log(values)
             save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
@@ -253,21 +267,21 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
                   + "".join(f", {k} {v:.3f}" for k, v in val.items()))
         ranks.barrier()
     if ranks.main:
-        if resumed and not val and len(val_rows):  # resumed after the last epoch
-            val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
-        whitening, fitted = None, {}
-        if targets is not None:
+        if targets is not None and whitening is None:  # resumed after the last epoch
             whitening = fit_retrieval_metric(model, data, targets, train_rows, rc.image_size,
                                              rc.batch_size, dtype, device)
+        if resumed and not val and len(val_rows):  # resumed after the last epoch
+            val = validate(model, make, decoder, val_rows, rc.batch_size, dtype,
+                           None if whitening is None else decoder.under(whitening.to(device)))
+            metric_top1 = val.pop("top1_mahalanobis", None)
+        fitted = {}
+        if whitening is not None:
             fitted = {"fitted_on": len(train_rows), "dims": int(whitening.whiten.shape[0])}
-            if len(val_rows):
-                under_metric = Decoder(rotation, translation, decoder.shape_db, decoder.retrieval_slice,
-                                       whitening=whitening.to(device))
-                fitted["val_top1"] = {"l2": val["top1"], "mahalanobis": validate(
-                    model, make, under_metric, val_rows, rc.batch_size, dtype)["top1"]}
+            if metric_top1 is not None:
+                fitted["val_top1"] = {"l2": val["top1"], "mahalanobis": metric_top1}
             print(f"{variant}: retrieval metric fitted on {len(train_rows)} training objects"
-                  + (f", validation Top-1 {fitted['val_top1']['l2']:.3f} (L2) -> "
-                     f"{fitted['val_top1']['mahalanobis']:.3f} (Mahalanobis)" if len(val_rows) else ""))
+                  + (f", validation Top-1 {val['top1']:.3f} (L2) -> {metric_top1:.3f} (Mahalanobis)"
+                     if metric_top1 is not None else ""))
         write_model(out_dir, model, spec, cfg, variant, bins, translation, targets, data, rc.image_size,
                     whitening, fitted)
         log.finish()

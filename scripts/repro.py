@@ -245,7 +245,8 @@ def table(times: list[tuple[str, float]], speeds: dict[str, str], wall: float, j
     return "\n".join(rows) + "\n"
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None, root: Path = ROOT) -> None:
+    """Run the stale stages of the DVC project at ``root`` (this repository by default)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=2, help="stages at once (default 2)")
     parser.add_argument("--force", action="store_true", help="run every stage (dvc repro --force)")
@@ -256,26 +257,27 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
-    if not args.allow_emulated_bf16 and (why := emulated_bf16(ROOT / "params.yaml")):
+    params = root / "params.yaml"
+    if not args.allow_emulated_bf16 and params.is_file() and (why := emulated_bf16(params)):
         parser.exit(2, f"repro: {why}\n")
-    jobs, fewer = stages_at_once(args.jobs, ROOT / "params.yaml")
-    pipeline = Pipeline.read(ROOT)
+    at_once, fewer = stages_at_once(args.jobs, params)
+    pipeline = Pipeline.read(root)
     stages = pipeline.to_run(args.force)
-    scheduler = Scheduler(pipeline, stages, jobs, ROOT / args.logs, args.force)
+    scheduler = Scheduler(pipeline, stages, at_once, root / args.logs, args.force, root=root)
     if fewer and stages:
         scheduler.say(fewer)
-    scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {jobs} at a time"
+    scheduler.say(f"{len(stages)} of {len(pipeline.graph)} stages to check, {at_once} at a time"
                   if stages else "every stage is up to date")
     try:
-        jobs = scheduler.run()
+        finished = scheduler.run()
     except KeyboardInterrupt:
         sys.exit(130)
     wall = time.monotonic() - scheduler.t0
-    ran = [(j.stage, j.ended - j.started) for j in jobs if j.ran]
+    ran = [(j.stage, j.ended - j.started) for j in finished if j.ran]
     scheduler.say(f"{len(ran)} stages ran, {sum(s for _, s in ran):.0f} s of stage time "
                   f"in {wall:.0f} s")
     if args.out:
-        text = table(ran, throughput(ROOT / "logs/timing"), wall, jobs)
+        text = table(ran, throughput(root / "logs/timing"), wall, at_once)
         args.out.write_text(text)
         print(text)
 

@@ -97,6 +97,23 @@ def test_a_failing_stage_stops_the_run_and_nothing_downstream_runs(
     assert "start c" not in out
 
 
+def test_the_runner_writes_its_stage_time_table_with_the_stages_it_ran_at_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole command on a project of its own (two cores, no params: one thread a stage): every
+    stage run, b1 and b2 side by side, and the table ``--out`` writes ends with the wall clock of
+    two at a time."""
+    monkeypatch.setattr(repro.os, "sched_getaffinity", lambda pid: {0, 1})
+    root = tmp_path / "project"
+    root.mkdir()
+    _project(root, tmp_path / "marks")
+    out = tmp_path / "times.md"
+    repro.main(["--jobs", "2", "--out", str(out), "--logs", "logs"], root=root)
+    lines = out.read_text().splitlines()
+    assert lines[2].startswith("| `a` | 1 | ") and "| all stages | 4 | " in lines[-2]
+    assert lines[-1].startswith("| **wall clock**, 2 at a time | | **") and lines[-1].endswith("** | |")
+    assert _status(root) == {}
+
+
 def test_the_stage_time_table_sums_the_stages_and_gives_the_wall_clock() -> None:
     text = repro.table([("train@x", 10.0), ("train@y", 5.5), ("report", 1.0)],
                        {"train": "3 to 4 images/s"}, wall=12.0, jobs=2)

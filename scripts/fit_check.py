@@ -8,7 +8,9 @@ own prediction and metric code (default subset: not truncated, occluded or diffi
 A network that cannot fit its training objects needs steps or signal; one that fits them but not
 the validation images needs data. Prints a Markdown table.
 
-Run after `dvc repro`: `python scripts/fit_check.py [--variants full-b32 noemb-b32] [--n 1500]`.
+Run after `dvc repro`: `python scripts/fit_check.py [--variants full-b32 noemb-b32] [--n 1500]
+[--metric l2]` (`--metric`: retrieve under another metric than `params.yaml`'s; the test column is then
+re-evaluated, by the `evaluate` stage's code, instead of read from `metrics/eval/`).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.evaluation.inference import load_regressor
 from shapepose.data.instances import default_mask
 from shapepose.evaluation.metrics import evaluate_predictions, size_groups
-from shapepose.evaluation.protocol import predict_rows
+from shapepose.evaluation.protocol import evaluate_variant, predict_rows
+from shapepose.retrieval_metric import METRICS
 from shapepose.runtime import resolve_dtype, select_device, set_threads
 from shapepose.train.batches import split_train_val
 
@@ -59,8 +62,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+")
     parser.add_argument("--n", type=int, default=1500, help="training objects to score")
+    parser.add_argument("--metric", choices=METRICS,
+                        help="retrieval metric (default: params.yaml's); another than the committed "
+                             "one re-evaluates the test set as the evaluate stage does")
     args = parser.parse_args()
     cfg, device, dtype, data, train_rows, val_rows = committed_workspace()
+    metric = args.metric or cfg.retrieval.metric
     rng = np.random.default_rng([cfg.seed, 11])
     fit_rows = np.sort(rng.choice(train_rows, min(args.n, len(train_rows)), replace=False))
     categories = list(cfg.data.categories)
@@ -70,11 +77,14 @@ def main() -> None:
     print("| Variant | fit | validation | test |\n|---|---|---|---|")
     for variant in variants:
         trained = load_regressor(Path("models/regressor") / variant, device, cfg.retrieval.index,
-                                 cfg.retrieval.metric)
+                                 metric)
         row = [_figures(_scored(predict_rows(trained, data, rows, cfg.regressor.batch_size, dtype,
                                              device), categories))
                for rows in (fit_rows, val_rows)]
-        test = json.loads((Path("metrics/eval") / f"{variant}.json").read_text())
+        if metric == cfg.retrieval.metric:
+            test = json.loads((Path("metrics/eval") / f"{variant}.json").read_text())
+        else:
+            test = evaluate_variant(trained, data, categories, cfg.regressor.batch_size, dtype, device)[1]
         print(f"| {variant} | {row[0]} | {row[1]} | {_figures(test)} |")
 
 

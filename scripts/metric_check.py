@@ -16,7 +16,8 @@ predicts the retrieval vectors of its training, validation and test rows, withou
 2. Models outside the fit: a seeded fraction (`--holdout`) of each category's CAD models is held
    out of the fit, the metric is refitted on the training rows of the other models only, and the
    validation and test objects of both parts are retrieved (against the whole database) by L2, by
-   the metric fitted on all models and by the metric fitted without the held-out ones; mean +- std
+   the metric fitted on all models and by the metric fitted without the held-out ones (the
+   pseudo-inverse, and the eigenvalue floors); mean +- std
    over `--splits` random splits. The network was trained on images of every model, so this
    measures how the metric carries to models whose residuals it never saw, not how the network
    regresses models it never saw.
@@ -40,7 +41,8 @@ from shapepose.retrieval_metric import RTOL, ResidualWhitening, fit_whitening, l
 
 FLOORS = (1e-2, 1e-4)   # eigenvalue floors, as fractions of the mean eigenvalue
 EVALUATED = ("validation", "test")
-HOLDOUT_SEARCHES = ("L2", "metric fitted on all models", "metric fitted without the held-out models")
+HOLDOUT_SEARCHES = ("L2", "metric fitted on all models", "metric fitted without the held-out models",
+                    *(f"the same, eigenvalues floored at {f:g} of their mean" for f in FLOORS))
 
 
 def residuals(query: torch.Tensor, ids: np.ndarray, database: torch.Tensor) -> torch.Tensor:
@@ -111,12 +113,14 @@ def search_table(loaded: EmbeddingVariant, out: dict[str, Predictions], truth: d
         **{f"Mahalanobis, eigenvalues floored at {f:g} of their mean": floored(fit_query, fit_ids, database, f)
            for f in FLOORS},
     }
-    lines = ["| search | validation Top-1 | test Top-1 |", "|---|---|---|"]
+    lines = ["| search | directions | validation Top-1 | test Top-1 |", "|---|---|---|---|"]
     for name, whitening in searches.items():
         cells = [f"{top1(out[s].vectors, database, truth[s], whitening=whitening):.3f}" for s in EVALUATED]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        directions = database.shape[1] if whitening is None else whitening.whiten.shape[0]
+        lines.append(f"| {name} | {directions} | " + " | ".join(cells) + " |")
     cells = [f"{top1(apply_head(out[s].features, head), database, truth[s]):.3f}" for s in EVALUATED]
-    lines.append("| L2 after a least-squares refit of the head | " + " | ".join(cells) + " |")
+    lines.append(f"| L2 after a least-squares refit of the head | {database.shape[1]} | "
+                 + " | ".join(cells) + " |")
     return lines
 
 
@@ -133,18 +137,19 @@ def holdout_table(out: dict[str, Predictions], truth: dict[str, np.ndarray], dat
         fitted = torch.from_numpy(~np.isin(fit_ids, held))
         without = fit_whitening(fit_query[fitted], torch.from_numpy(fit_ids)[fitted], database)
         dims.append(without.whiten.shape[0])
+        floors = [floored(fit_query[fitted], fit_ids[fitted.numpy()], database, f) for f in FLOORS]
         for split in EVALUATED:
             is_held = np.isin(truth[split], held)
             for models, mask in (("held out", is_held), ("fitted", ~is_held)):
                 query = out[split].vectors[torch.from_numpy(mask)]
-                for search, whitening in zip(HOLDOUT_SEARCHES, (None, refitted, without)):
+                for search, whitening in zip(HOLDOUT_SEARCHES, (None, refitted, without, *floors)):
                     scores.setdefault((split, models, search), []).append(
                         top1(query, database, truth[split][mask], whitening=whitening))
     lines = [f"Models outside the fit ({fraction:g} of each category's models held out, {splits} "
              f"splits; the metric fitted without them keeps {min(dims)}–{max(dims)} directions, "
              f"against {refitted.whiten.shape[0]}):", "",
              "| split | objects of the models | " + " | ".join(HOLDOUT_SEARCHES) + " |",
-             "|---|---|---|---|---|"]
+             "|---|---|" + "---|" * len(HOLDOUT_SEARCHES)]
     for split in EVALUATED:
         for models in ("held out", "fitted"):
             cells = []

@@ -47,7 +47,7 @@ def _per_seed(cell: str, where: str) -> np.ndarray:
 def read_sweep(path: Path) -> tuple[dict[str, np.ndarray], dict[tuple[str, str], tuple[str, str]]]:
     """``variant -> (seeds, 3)`` per-seed figures, and ``(claim, figure) -> (gain ± SE, verdict)``,
     from one seed sweep report; a file without them is a :class:`DataError` naming it."""
-    if not path.is_file():
+    if not path.exists():        # a file, or a pipe: `<(git show REV:reports/seed_sweep.md)`
         raise DataError(f"{path}: not found (write it with `python scripts/seed_sweep.py`)")
     variants: dict[str, np.ndarray] = {}
     claims: dict[tuple[str, str], tuple[str, str]] = {}

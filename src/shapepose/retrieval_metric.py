@@ -12,8 +12,9 @@ the largest are left out (the pseudo-inverse); over them every training object's
 
 Why (issue 11): the regression's residuals are far from isotropic, and L2 weighs the directions
 the network regresses loosely as much as those it regresses precisely. Chosen on the validation
-images (`python scripts/retrieval_check.py` prints both searches); the database stays Stage I's, so
-a CAD model added to it is searched under the same metric (untested).
+images (`python scripts/retrieval_check.py` prints both searches). It serves a closed database: a
+CAD model whose training images were left out of the fit is never retrieved under it
+(`python scripts/metric_check.py`), so a model added to the database later must be searched by L2.
 """
 
 from __future__ import annotations

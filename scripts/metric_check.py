@@ -72,16 +72,19 @@ def in_prediction_span(query: torch.Tensor, ids: np.ndarray, database: torch.Ten
                              (inner.whiten.double() @ span.T).float())
 
 
+def _with_bias(features: torch.Tensor) -> torch.Tensor:
+    """``features`` in float64 with a column of ones (the affine head's design matrix)."""
+    return torch.cat([features.double(), torch.ones(len(features), 1, dtype=torch.float64)], 1)
+
+
 def refit_head(features: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     """Least-squares weights (features + bias -> targets), in float64."""
-    design = torch.cat([features.double(), torch.ones(len(features), 1, dtype=torch.float64)], 1)
-    return torch.linalg.lstsq(design, targets.double()).solution
+    return torch.linalg.lstsq(_with_bias(features), targets.double()).solution
 
 
 def apply_head(features: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """The refitted head's predictions."""
-    return (torch.cat([features.double(), torch.ones(len(features), 1, dtype=torch.float64)], 1)
-            @ weights).float()
+    return (_with_bias(features) @ weights).float()
 
 
 def holdout_split(shape_category: np.ndarray, fraction: float, rng: np.random.Generator

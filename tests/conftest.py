@@ -8,7 +8,13 @@ from pathlib import Path
 import fixtures_objectnet3d
 import pytest
 import torch
+import torch._dynamo  # noqa: F401  (before any EGL context: see below)
 from fixtures_pascal3d import Fixture, build_fixture
+
+# Mesa's EGL (llvmpipe) and Triton each load an LLVM. Once a test has rendered with moderngl, the
+# first import of torch._dynamo (which an optimiser step triggers, and which imports Triton) dies
+# with a segmentation fault in that worker; imported first, both live side by side. One process
+# running tests/test_figures.py and then tests/test_stage2_probe.py crashed that way.
 
 
 @pytest.fixture(scope="session", autouse=True)

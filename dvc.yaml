@@ -258,7 +258,7 @@ stages:
         - data/prepared/crops.npy
         - data/prepared/cad
         - data/bins/so3_${item.bins}.npy
-        - data/targets
+        - ${item.targets}
         - models/pretrain
       params:
         - seed

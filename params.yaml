@@ -45,24 +45,31 @@ variants:
   noemb-b1:
     embedding: none
     bins: 1
+    targets: data/prepared/instances.parquet
   noemb-b8:
     embedding: none
     bins: 8
+    targets: data/prepared/instances.parquet
   noemb-b32:
     embedding: none
     bins: 32
+    targets: data/prepared/instances.parquet
   noemb-b72:
     embedding: none
     bins: 72
+    targets: data/prepared/instances.parquet
   noemb-b576:
     embedding: none
     bins: 576
+    targets: data/prepared/instances.parquet
   entangled-b32:
     embedding: entangled
     bins: 32
+    targets: data/targets/entangled
   full-b32:
     embedding: disentangled
     bins: 32
+    targets: data/targets/disentangled
 regressor:
   lr: 0.002
   jitter: 0.05

@@ -56,14 +56,16 @@ pretrain:
 
 # The Stage II variants (the rows of the paper's ablation study): one `train_regressor@<variant>` and
 # `evaluate@<variant>` per row. embedding: none (no embedding loss) | entangled | disentangled.
+# targets: what train_regressor@<variant> depends on for its targets, data/targets/<embedding> (or
+# for none the instance table), so that a variant without an embedding does not wait for Stage I.
 variants:
-  noemb-b1: {embedding: none, bins: 1}
-  noemb-b8: {embedding: none, bins: 8}
-  noemb-b32: {embedding: none, bins: 32}
-  noemb-b72: {embedding: none, bins: 72}
-  noemb-b576: {embedding: none, bins: 576}
-  entangled-b32: {embedding: entangled, bins: 32}
-  full-b32: {embedding: disentangled, bins: 32}
+  noemb-b1: {embedding: none, bins: 1, targets: data/prepared/instances.parquet}
+  noemb-b8: {embedding: none, bins: 8, targets: data/prepared/instances.parquet}
+  noemb-b32: {embedding: none, bins: 32, targets: data/prepared/instances.parquet}
+  noemb-b72: {embedding: none, bins: 72, targets: data/prepared/instances.parquet}
+  noemb-b576: {embedding: none, bins: 576, targets: data/prepared/instances.parquet}
+  entangled-b32: {embedding: entangled, bins: 32, targets: data/targets/entangled}
+  full-b32: {embedding: disentangled, bins: 32, targets: data/targets/disentangled}
 
 # Stage II regression network; the profile sets its size (backbone, image size, epochs).
 regressor:

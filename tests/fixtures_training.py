@@ -13,6 +13,7 @@ import trimesh
 import yaml
 
 from shapepose.compose import compose_params
+from shapepose.config import variant_targets
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.targets import write_targets
@@ -33,7 +34,8 @@ def write_params(root: Path, epochs: int, overrides: dict[str, dict] | None = No
     params["embedding"].update(dim=64, bins=8, epochs=epochs, samples_per_epoch=256, batch_size=32,
                                eval_samples=32)
     params["regressor"].update(epochs=epochs, batch_size=16, image_size=32)
-    params["variants"] = {VARIANT: {"embedding": "disentangled", "bins": 8}}
+    params["variants"] = {VARIANT: {"embedding": "disentangled", "bins": 8,
+                                     "targets": variant_targets("disentangled")}}
     params["report"] = {"qualitative_variant": VARIANT}
     for section, values in (overrides or {}).items():
         params[section].update(values)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,8 @@ import yaml
 from omegaconf import MISSING
 
 from shapepose.compose import compose_params
-from shapepose.config import Config, embedding_from_argv, from_container, load_params, validate
+from shapepose.config import (Config, embedding_from_argv, from_container, load_params, validate,
+                              variant_targets)
 from shapepose.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -141,8 +143,22 @@ def test_bins_not_generated_are_rejected(tmp_path: Path) -> None:
 
 
 def test_unknown_variant_embedding_is_rejected(tmp_path: Path) -> None:
-    msg = _bad(tmp_path, lambda r: r["variants"].update({"x-b32": {"embedding": "joint", "bins": 32}}))
+    msg = _bad(tmp_path, lambda r: r["variants"].update({"x-b32": {"embedding": "joint", "bins": 32,
+                                                                               "targets": "data/targets/joint"}}))
     assert "variants.x-b32.embedding" in msg
+
+
+@pytest.mark.parametrize("row", [{"embedding": "disentangled", "bins": 32, "targets": "data/targets"},
+                                 {"embedding": "none", "bins": 32, "targets": "data/targets/disentangled"}])
+def test_variant_targets_must_be_where_its_embedding_is(row: dict, tmp_path: Path) -> None:
+    """The dependency DVC tracks must be the folder train_regressor reads (or, for none, the table)."""
+    msg = _bad(tmp_path, lambda r: r["variants"].update({"x-b32": row}))
+    assert "variants.x-b32.targets" in msg and repr(variant_targets(row["embedding"])) in msg
+
+
+def test_variant_without_targets_is_named(tmp_path: Path) -> None:
+    msg = _bad(tmp_path, lambda r: r["variants"].update({"x-b32": {"embedding": "none", "bins": 32}}))
+    assert "targets" in msg
 
 
 def test_embedding_not_trained_is_rejected(tmp_path: Path) -> None:
@@ -215,3 +231,14 @@ def test_data_parallel_needs_a_positive_count_and_no_batch_hard_triplet(tmp_path
         r["device"]["nproc"] = 2
         r["embedding"].update(shape_loss="triplet", batch_size=32)
     assert "'device.nproc' must be 1 with embedding.shape_loss=triplet" in _bad(tmp_path, triplet_ranks)
+
+
+def test_the_readme_new_variant_override_composes_and_validates() -> None:
+    """The README's `dvc exp run -S '+variants....'` example is a valid variant as written."""
+    overrides = re.findall(r"dvc exp run -S '(\+variants\.[^']+)'", (ROOT / "README.md").read_text())
+    assert overrides, "the README shows no new-variant override"
+    for override in overrides:
+        cfg = from_container(compose_params([override], conf_dir=ROOT / "conf"))
+        validate(cfg)
+        name = override.split("=", 1)[0].removeprefix("+variants.")
+        assert cfg.variants[name].targets == variant_targets(cfg.variants[name].embedding)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import runpy
 from pathlib import Path
@@ -238,7 +239,7 @@ def test_report_stage_writes_all_tables_and_figures(tmp_path, renderer, monkeypa
     (targets / "meta.json").write_text(json.dumps({"embedding": "disentangled", "dim": 8,
                                                    "retrieval_slice": [0, 4]}))
     params = compose_params(["profile=smoke"], conf_dir=REPO / "conf")
-    params["variants"] = {k: {"embedding": v.embedding, "bins": v.bins} for k, v in VARIANTS.items()}
+    params["variants"] = {k: dataclasses.asdict(v) for k, v in VARIANTS.items()}
     params["report"] = {"qualitative_variant": "full-b32"}
     (tmp_path / "params.yaml").write_text(json.dumps(params))
     monkeypatch.chdir(tmp_path)

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from shapepose.compose import compose_params
-from shapepose.config import from_container
+from shapepose.config import from_container, variant_targets
 from shapepose.data.meshes import write_cad_models
 from shapepose.data.pascal3d import load_cad_models, load_instances_with_report
 from shapepose.data.prepared import load_prepared, write_split
@@ -46,7 +46,8 @@ def _config(overrides: dict) -> object:
     params = compose_params(["profile=smoke"], conf_dir=ROOT / "conf")
     params["data"]["categories"] = CATEGORIES
     params["synth"].update(train_images=130, test_images=8, width=128, height=96, shifted_images=0)
-    params["variants"] = {"noemb-b32": {"embedding": "none", "bins": 32}}
+    params["variants"] = {"noemb-b32": {"embedding": "none", "bins": 32,
+                                         "targets": variant_targets("none")}}
     params["report"] = {"qualitative_variant": "noemb-b32"}
     params["device"].update(workers=1, nproc=1)
     for section, values in overrides.items():

@@ -73,6 +73,20 @@ def test_stage_lists_every_source_file_its_script_imports(name: str) -> None:
     assert not unused, f"{name}: lists source files its script does not run: {unused}"
 
 
+def test_a_regressor_depends_on_its_own_targets_only() -> None:
+    """``train_regressor@<variant>`` waits for its own embedding's targets, and a variant without an
+    embedding for none: the resolved stages, as DVC builds them from dvc.yaml and params.yaml."""
+    from dvc.repo import Repo
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    with Repo(str(ROOT)) as repo:
+        for name, row in params["variants"].items():
+            deps = {dep.def_path for dep in repo.stage.collect(f"train_regressor@{name}")[0].deps}
+            on_targets = {dep for dep in deps if dep.startswith("data/targets")}
+            wanted = set() if row["embedding"] == "none" else {f"data/targets/{row['embedding']}"}
+            assert on_targets == wanted, (name, sorted(deps))
+
+
 def test_the_graph_reader_sees_lazy_and_package_imports(tmp_path: Path) -> None:
     """The reader follows imports inside functions and runs packages' __init__ files."""
     script = tmp_path / "stage.py"

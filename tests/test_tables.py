@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from shapepose.categories import CATEGORIES, SHORT_NAMES
-from shapepose.config import Variant
+from shapepose.config import Variant, variant_targets
 from shapepose.errors import DataError
 from shapepose.reporting import published
 from shapepose.reporting.readme import BEGIN, END, update_readme
@@ -21,8 +21,8 @@ from shapepose.reporting.tables import (TABLE_NAMES, build_tables, class_mean, f
                                         read_eval_metrics, retrieval_comparison, to_csv, to_latex,
                                         to_markdown, write_tables)
 
-VARIANTS = {"noemb-b8": Variant("none", 8), "entangled-b32": Variant("entangled", 32),
-            "full-b32": Variant("disentangled", 32)}
+VARIANTS = {name: Variant(embedding, bins, variant_targets(embedding)) for name, embedding, bins in (
+    ("noemb-b8", "none", 8), ("entangled-b32", "entangled", 32), ("full-b32", "disentangled", 32))}
 PAPER_OURS = {"med": published.POSE_MED_ERR[2].values, "acc": published.POSE_ACC_PI6[2].values,
               "top1": published.RETRIEVAL_TOP1[3].values}
 

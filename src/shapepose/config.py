@@ -145,10 +145,13 @@ class RegressorConfig:
 
 @dataclass
 class Variant:
-    """One row of the Stage II table: ``embedding`` none | entangled | disentangled, ``bins`` N."""
+    """One row of the Stage II table: ``embedding`` none | entangled | disentangled, ``bins`` N, and
+    ``targets``, the DVC dependency that holds its targets (:func:`variant_targets`): it is what
+    lets a variant without an embedding start before the embedding networks are trained."""
 
     embedding: str = MISSING
     bins: int = MISSING
+    targets: str = MISSING
 
 
 @dataclass
@@ -181,6 +184,14 @@ class Config:
     variants: dict[str, Variant] = MISSING
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+
+
+def variant_targets(embedding: str) -> str:
+    """The path a variant with ``embedding`` takes its Stage II targets from: the Stage I cache
+    ``data/targets/<embedding>`` (``embed_targets``), or for ``none`` the instance table, whose
+    labels are all such a variant learns. dvc.yaml cannot derive a path from a value, so each
+    variant names it (``variants.<name>.targets``) and :func:`validate` checks it."""
+    return "data/prepared/instances.parquet" if embedding == "none" else f"data/targets/{embedding}"
 
 
 def _check(ok: bool, key: str, expected: str, got: Any) -> None:
@@ -288,6 +299,9 @@ def validate(cfg: Config, check_root: bool = False) -> None:
                row.embedding)
         _check(row.bins in cfg.bins.sizes, f"variants.{name}.bins",
                f"a bin set that is generated (bins.sizes = {list(cfg.bins.sizes)})", row.bins)
+        _check(row.targets == variant_targets(row.embedding), f"variants.{name}.targets",
+               f"{variant_targets(row.embedding)!r}, where a {row.embedding!r} variant's targets are",
+               row.targets)
     _check(cfg.report.qualitative_variant in cfg.variants, "report.qualitative_variant",
            f"one of the variants {list(cfg.variants)}", cfg.report.qualitative_variant)
     if check_root:

@@ -31,7 +31,7 @@ from tqdm import tqdm
 from shapepose import losses
 from shapepose.atomic import atomic_path
 from shapepose.checkpoint import resume_path, save_checkpoint, try_resume
-from shapepose.config import Config, LossWeights, to_dict
+from shapepose.config import Config, LossWeights, RegressorConfig, to_dict
 from shapepose.data.augment import object_boxes, translation_targets
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.data.targets import Targets, read_targets
@@ -159,6 +159,23 @@ def fit_retrieval_metric(model: RegressionNet, data: Prepared, targets: Targets,
     return fit_whitening(torch.cat(vectors), ids, torch.from_numpy(targets.shape_db[:, part]))
 
 
+def last_validation(model: RegressionNet, make: BatchMaker, decoder: Decoder, targets: Targets | None,
+                    train_rows: np.ndarray, val_rows: np.ndarray, rc: RegressorConfig,
+                    dtype: torch.dtype | None) -> tuple[ResidualWhitening | None, dict[str, float],
+                                                      float | None]:
+    """After the last epoch: the retrieval metric fitted on the training rows (a variant with an
+    embedding; else None), the validation figures, and the validation Top-1 under that metric from
+    the same forward pass (None without a metric or validation rows)."""
+    whitening = (fit_retrieval_metric(model, make.data, targets, train_rows, rc.image_size,
+                                      rc.batch_size, dtype, make.device)
+                 if targets is not None else None)
+    if not len(val_rows):
+        return whitening, {}, None
+    val = validate(model, make, decoder, val_rows, rc.batch_size, dtype,
+                   None if whitening is None else decoder.under(whitening.to(make.device)))
+    return whitening, val, val.pop("top1_mahalanobis", None)
+
+
 def fingerprint(cfg: Config, variant: str, data: Prepared) -> str:
     """A digest of everything a resumed run must share with the interrupted one."""
     payload = json.dumps({"cfg": to_dict(cfg), "variant": variant, "n": len(data.table),
@@ -253,30 +270,24 @@ def train_regressor(cfg: Config, variant: str, prepared_dir: Path, bins_dir: Pat
         if ranks.main:
             values = {f"train/{k}": totals[i] / steps_per_epoch for i, k in enumerate(LOSS_NAMES)}
             values["train/loss"] = totals[-1] / steps_per_epoch
-            if targets is not None and epoch + 1 == rc.epochs:
-                whitening = fit_retrieval_metric(model, data, targets, train_rows, rc.image_size,
-                                                 rc.batch_size, dtype, device)
-            if len(val_rows):
-                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype,
-                               None if whitening is None else decoder.under(whitening.to(device)))
-                metric_top1 = val.pop("top1_mahalanobis", None)
-                values.update({f"val/{k}": v for k, v in val.items()})
+            if epoch + 1 == rc.epochs:
+                whitening, val, metric_top1 = last_validation(model, make, decoder, targets, train_rows,
+                                                              val_rows, rc, dtype)
+            elif len(val_rows):
+                val = validate(model, make, decoder, val_rows, rc.batch_size, dtype)
+            values.update({f"val/{k}": v for k, v in val.items()})
             log.log(values)
             save_checkpoint(ckpt, model, optimizer, epoch + 1, {"fingerprint": fp, "history": log.history})
             print(f"{variant}: epoch {epoch + 1}/{rc.epochs}: loss {values['train/loss']:.3f}"
                   + "".join(f", {k} {v:.3f}" for k, v in val.items()))
         ranks.barrier()
     if ranks.main:
-        if targets is not None and whitening is None:  # resumed after the last epoch
-            whitening = fit_retrieval_metric(model, data, targets, train_rows, rc.image_size,
-                                             rc.batch_size, dtype, device)
-        if resumed and not val and len(val_rows):  # resumed after the last epoch
-            val = validate(model, make, decoder, val_rows, rc.batch_size, dtype,
-                           None if whitening is None else decoder.under(whitening.to(device)))
-            metric_top1 = val.pop("top1_mahalanobis", None)
+        if start_epoch == rc.epochs:  # resumed after the last epoch
+            whitening, val, metric_top1 = last_validation(model, make, decoder, targets, train_rows,
+                                                          val_rows, rc, dtype)
         fitted = {}
         if whitening is not None:
-            fitted = {"fitted_on": len(train_rows), "dims": int(whitening.whiten.shape[0])}
+            fitted = {"fitted_on": len(train_rows)}
             if metric_top1 is not None:
                 fitted["val_top1"] = {"l2": val["top1"], "mahalanobis": metric_top1}
             print(f"{variant}: retrieval metric fitted on {len(train_rows)} training objects"

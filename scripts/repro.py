@@ -178,12 +178,18 @@ class Scheduler:
         return self.finished
 
 
-def emulated_bf16(params: Path) -> str | None:
-    """Why the training stages would run bf16 in emulation here, or None: ``params`` ask for bf16
-    autocast on a CPU (:func:`shapepose.runtime.resolve_dtype`: ``device.precision: bf16``; ``auto``
-    is fp32 on such a CPU), no CUDA device is there, and the CPU has no bf16 instructions
-    (:func:`shapepose.runtime.cpu_has_bf16`)."""
-    precision = (yaml.safe_load(params.read_text()).get("device") or {}).get("precision", "fp32")
+def read_device(params: Path) -> dict:
+    """The ``device`` section of ``params`` (empty where the file or the section is absent)."""
+    settings = yaml.safe_load(params.read_text()) if params.is_file() else None
+    return (settings or {}).get("device") or {}
+
+
+def emulated_bf16(device: dict, params: Path) -> str | None:
+    """Why the training stages would run bf16 in emulation here, or None: ``device`` (the section of
+    ``params``) asks for bf16 autocast on a CPU (:func:`shapepose.runtime.resolve_dtype`:
+    ``precision: bf16``; ``auto`` is fp32 on such a CPU), no CUDA device is there, and the CPU has
+    no bf16 instructions (:func:`shapepose.runtime.cpu_has_bf16`)."""
+    precision = device.get("precision", "fp32")
     if precision == "fp32":
         return None
     import torch      # only here: a second or two, for a run that trains
@@ -201,12 +207,12 @@ def emulated_bf16(params: Path) -> str | None:
             "--allow-emulated-bf16 to run as asked.")
 
 
-def stages_at_once(jobs: int, params: Path, cores: int | None = None) -> tuple[int, str | None]:
-    """How many stages may run at once: ``jobs``, at most ``cores // device.workers`` of
-    ``params`` (this machine's usable cores by default; at least one; one thread a stage without
-    ``params``), and why it is fewer."""
-    settings = yaml.safe_load(params.read_text()) if params.is_file() else {}
-    workers = int((settings.get("device") or {}).get("workers", 1))
+def stages_at_once(jobs: int, device: dict, params: Path, cores: int | None = None
+                   ) -> tuple[int, str | None]:
+    """How many stages may run at once: ``jobs``, at most ``cores // workers`` of ``device`` (the
+    section of ``params``; this machine's usable cores by default; at least one; one thread a stage
+    where it names none), and why it is fewer."""
+    workers = int(device.get("workers", 1))
     cores = cores or len(os.sched_getaffinity(0))
     fit = max(1, cores // max(1, workers))
     if jobs <= fit:
@@ -258,9 +264,10 @@ def main(argv: list[str] | None = None, root: Path = ROOT) -> None:
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
     params = root / "params.yaml"
-    if not args.allow_emulated_bf16 and params.is_file() and (why := emulated_bf16(params)):
+    device = read_device(params)
+    if not args.allow_emulated_bf16 and (why := emulated_bf16(device, params)):
         parser.exit(2, f"repro: {why}\n")
-    at_once, fewer = stages_at_once(args.jobs, params)
+    at_once, fewer = stages_at_once(args.jobs, device, params)
     pipeline = Pipeline.read(root)
     stages = pipeline.to_run(args.force)
     scheduler = Scheduler(pipeline, stages, at_once, root / args.logs, args.force, root=root)

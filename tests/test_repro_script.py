@@ -152,7 +152,7 @@ def test_bf16_autocast_on_a_cpu_without_bf16_instructions_is_refused_before_any_
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"seed": 0, "device": {"precision": precision, "workers": 2}}))
-    why = repro.emulated_bf16(params)
+    why = repro.emulated_bf16(repro.read_device(params), params)
     if not stops:
         assert why is None
         return
@@ -168,7 +168,7 @@ def test_stages_side_by_side_never_oversubscribe_the_cores(tmp_path: Path, jobs:
     that is fewer than asked: two stages of two threads on two cores ran bf16 training ~30x slower."""
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"seed": 0, "device": {"precision": "auto", "workers": workers}}))
-    at_once, why = repro.stages_at_once(jobs, params, cores)
+    at_once, why = repro.stages_at_once(jobs, repro.read_device(params), params, cores)
     assert at_once == expected
     if expected < jobs:
         assert why is not None and str(params) in why and f"device.workers = {workers}" in why

@@ -22,6 +22,10 @@ choosing a setting on the test set would make its figures optimistic.
 paper's L1 over the shape half (the first) or the pose half (the second) of the Stage I vector,
 each kept entry weighted as in the whole term. It asks which half of the regression costs the pose
 heads their share of the small backbone; it changes the loss of this probe only, not the library's.
+For a variant with an embedding under a fitted metric (`retrieval.metric`), the validation table
+has two Top-1 columns, by L2 and under the metric (`meta.json`'s `retrieval_metric.val_top1`), and
+`--test` adds the test Top-1 by L2 of both models (the paper's search, the one a CAD model added
+after training is found by).
 `--seed N` reseeds Stage II alone, as `scripts/seed_sweep.py` does (the committed shared
 initialisation stays), and compares with that sweep's run of seed N where it has one.
 Run after `dvc repro`: `python scripts/stage2_probe.py [--variant full-b32] [--test] [--embed-part
@@ -56,11 +60,35 @@ TUNABLE = ("regressor.", "pretrain.", "device.")
 LINKED = ("data/prepared", "data/bins", "data/targets")
 
 
-def print_table(rows: list[tuple[str, float, float, float]]) -> None:
-    """(settings, MedErr, Acc_π/6, Top-1) rows as a Markdown table."""
-    print("| settings | MedErr | Acc_π/6 | Top-1 |\n|---|---|---|---|")
-    for name, med_err, acc, top1 in rows:
-        print(f"| {name} | {med_err:.1f}° | {acc:.3f} | {top1:.3f} |")
+def print_table(rows: list[tuple], top1_names: tuple[str, ...] = ("Top-1",)) -> None:
+    """(settings, MedErr, Acc_π/6, Top-1, ...) rows as a Markdown table, one Top-1 column per
+    name in ``top1_names`` (a missing figure printed as –)."""
+    print("| settings | MedErr | Acc_π/6 | " + " | ".join(top1_names) + " |\n|---|---|---|"
+          + "---|" * len(top1_names))
+    for name, med_err, acc, *top1s in rows:
+        print(f"| {name} | {med_err:.1f}° | {acc:.3f} | "
+              + " | ".join("–" if t is None else f"{t:.3f}" for t in top1s) + " |")
+
+
+def metric_val_top1(model_dir: Path) -> float | None:
+    """The validation Top-1 under the fitted retrieval metric that ``train_regressor`` wrote into
+    the model's ``meta.json`` (None for a model without a metric)."""
+    meta_path = model_dir / "meta.json"
+    if not meta_path.is_file():
+        return None
+    fitted = json.loads(meta_path.read_text()).get("retrieval_metric") or {}
+    return (fitted.get("val_top1") or {}).get("mahalanobis")
+
+
+def test_figures(model_dir: Path, cfg: Config, metric: str) -> dict:
+    """The ``evaluate`` stage's metrics of the model in ``model_dir`` on the default test set,
+    retrieving under ``metric``."""
+    device = select_device()
+    trained = load_regressor(model_dir, device, cfg.retrieval.index, metric)
+    _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
+                                  list(cfg.data.categories), cfg.regressor.batch_size,
+                                  resolve_dtype(cfg.device.precision, device), device)
+    return metrics
 
 
 def half_embedding_loss(part: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
@@ -106,17 +134,21 @@ def shared_initialisation(cfg: Config, committed: Config) -> Path:
 
 
 def baseline_figures(variant: str, seed: int | None, test: bool
-                     ) -> tuple[str, dict | None, dict | None]:
-    """What the probe is printed beside: the committed run's last-epoch validation figures and test
-    metrics, or with ``seed`` the seed sweep's test metrics of that seed (it keeps no validation
-    figures; None where it has not run that seed)."""
+                     ) -> tuple[str, dict | None, dict | None, Path]:
+    """What the probe is printed beside: the committed run's last-epoch validation figures (with
+    the validation Top-1 under its metric, ``top1_metric``, where it has one), test metrics and
+    model folder, or with ``seed`` the seed sweep's test metrics and model of that seed (it keeps
+    no validation figures; None where it has not run that seed)."""
     if seed is None:
-        return ("committed",
-                json.loads(Path(f"metrics/train/regressor/{variant}/metrics.json").read_text())["val"],
-                json.loads(Path(f"metrics/eval/{variant}.json").read_text()) if test else None)
+        model_dir = Path(f"models/regressor/{variant}").resolve()
+        val = json.loads(Path(f"metrics/train/regressor/{variant}/metrics.json").read_text())["val"]
+        return ("committed", {**val, "top1_metric": metric_val_top1(model_dir)},
+                json.loads(Path(f"metrics/eval/{variant}.json").read_text()) if test else None,
+                model_dir)
     swept = Path(f"experiments/seeds/{seed}/{variant}.json")
     return (f"seed sweep, seed {seed}", None,
-            json.loads(swept.read_text())["metrics"] if test and swept.is_file() else None)
+            json.loads(swept.read_text())["metrics"] if test and swept.is_file() else None,
+            Path(f"experiments/seeds/{seed}/models/{variant}").resolve())
 
 
 def main() -> None:
@@ -150,7 +182,8 @@ def main() -> None:
             parser.error(f"--embed-part: variant {args.variant} has embedding "
                          f"{cfg.variants[args.variant].embedding!r}; only a disentangled one has halves")
         losses.embedding_loss = half_embedding_loss(args.embed_part)
-    baseline, committed, committed_test = baseline_figures(args.variant, args.seed, args.test)
+    baseline, committed, committed_test, committed_dir = baseline_figures(args.variant, args.seed,
+                                                                          args.test)
     root = (Path("experiments/stage2_probe") / args.variant / "_".join(settings)).resolve()
     start = time.perf_counter()
     link(root, "models/pretrain", shared_initialisation(cfg, load_params()))
@@ -160,15 +193,17 @@ def main() -> None:
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
+    probe_dir = Path("models") / args.variant
+    with_metric = cfg.variants[args.variant].embedding != "none" and cfg.retrieval.metric != "l2"
+    if probe is not None:
+        probe = {**probe, "top1_metric": metric_val_top1(probe_dir)}
     print_table([(name, f["med_err_deg"], f["acc_pi6"], f["top1"])
-                 for name, f in ((baseline, committed), (" ".join(settings), probe)) if f is not None])
+                 + ((f.get("top1_metric"),) if with_metric else ())
+                 for name, f in ((baseline, committed), (" ".join(settings), probe)) if f is not None],
+                ("Top-1 by L2", f"Top-1 under the {cfg.retrieval.metric} metric") if with_metric
+                else ("Top-1",))
     if args.test:
-        device = select_device()
-        trained = load_regressor(Path("models") / args.variant, device, cfg.retrieval.index,
-                                 cfg.retrieval.metric)
-        _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
-                                      list(cfg.data.categories), cfg.regressor.batch_size,
-                                      resolve_dtype(cfg.device.precision, device), device)
+        metrics = test_figures(probe_dir, cfg, cfg.retrieval.metric)
         print("\nThe default test set, class means (for information: not for choosing settings):\n")
         print_table([(name, f["pose"]["mean"]["med_err_deg"], f["pose"]["mean"]["acc_pi6"],
                       f["retrieval"]["mean"]["top1"])
@@ -179,6 +214,13 @@ def main() -> None:
                 f"{name} {f['retrieval']['by_classifier']['mean']['top1']:.3f}"
                 for name, f in ((baseline, committed_test), (" ".join(settings), metrics))
                 if f is not None))
+        if with_metric:
+            by_l2 = [(name, test_figures(model_dir, cfg, "l2"))
+                     for name, model_dir in ((baseline, committed_dir), (" ".join(settings), probe_dir))
+                     if (model_dir / "meta.json").is_file()]
+            print("\nTop-1 by L2 (the paper's search; the table's Top-1 is under the "
+                  f"{cfg.retrieval.metric} metric): " + ", ".join(
+                      f"{name} {f['retrieval']['mean']['top1']:.3f}" for name, f in by_l2))
 
 
 if __name__ == "__main__":

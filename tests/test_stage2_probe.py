@@ -97,3 +97,20 @@ def test_a_changed_shared_initialisation_is_trained_once_and_reused(
 
     jittered = initialisation("pretrain.epochs=2", "regressor.jitter=0.1")
     assert jittered != longer and (jittered / "backbone.pt").is_file()
+
+
+def test_the_validation_top1_under_the_metric_comes_from_the_model_and_prints_beside_l2(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The probe reads the metric's validation Top-1 where ``train_regressor`` wrote it (the
+    model's ``meta.json``); a model without a metric, or without a folder, has none, printed as –."""
+    probe = load_script("stage2_probe")
+    (tmp_path / "meta.json").write_text(json.dumps(
+        {"retrieval_metric": {"fitted_on": 3, "val_top1": {"l2": 0.2, "mahalanobis": 0.4}}}))
+    assert probe.metric_val_top1(tmp_path) == 0.4
+    assert probe.metric_val_top1(tmp_path / "absent") is None
+    (tmp_path / "meta.json").write_text(json.dumps({"variant": "noemb-b32"}))
+    assert probe.metric_val_top1(tmp_path) is None
+    probe.print_table([("a", 25.0, 0.5, 0.2, 0.4), ("b", 30.0, 0.4, 0.3, None)], ("L2", "metric"))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| settings | MedErr | Acc_π/6 | L2 | metric |" and lines[1] == "|---|---|---|---|---|"
+    assert lines[2:] == ["| a | 25.0° | 0.500 | 0.200 | 0.400 |", "| b | 30.0° | 0.400 | 0.300 | – |"]

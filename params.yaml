@@ -82,7 +82,7 @@ regressor:
   shape_loss: ce
   triplet_margin: 0.5
   loss_weights:
-    embed: 10.0
+    embed: 5.0
     cls: 1.0
     bin_r: 1.0
     delta_r: 1.0

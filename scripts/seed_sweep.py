@@ -5,7 +5,8 @@ Reuses the committed pipeline's products up to Stage II's input (`data/prepared`
 `data/targets`, `models/pretrain`: the dataset, embedding networks and shared initialisation of
 params.yaml's seed) and retrains and evaluates only the regression networks with other seeds, so the
 spread shown is that of Stage II training (init of the heads, batch order, augmentation). Seed
-`params.seed` is read from `metrics/eval/`; other seeds are trained into `experiments/seeds/<seed>/`,
+`params.seed` is read from `metrics/eval/`; other seeds are trained in `experiments/seeds/<seed>/` (the
+committed inputs linked in, so that runs side by side keep their checkpoints and logs apart),
 whose results are reused while params and data are unchanged (delete the folder after a code
 change). A claim compares two variants on a figure: the difference of their means is called in the
 paper's direction (*holds*) or against it (*fails*) only when it exceeds two standard errors of the
@@ -20,6 +21,7 @@ in its own process on `device.workers` threads, so that they do not oversubscrib
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import multiprocessing
@@ -38,6 +40,11 @@ from shapepose.reporting.claims import (CLAIMS, FIGURES, claims_table, figure, m
                                         per_category_table)
 from shapepose.train.regressor import fingerprint, train_regressor
 from shapepose.runtime import resolve_dtype, select_device
+from target_probe import link
+
+#: The committed pipeline's products a seed run reads, linked into its folder.
+LINKED = ("data/prepared", "data/bins", "data/targets", "models/pretrain")
+
 
 def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) -> dict:
     """Train and evaluate ``variant`` with ``seed``; cached in ``root/<seed>/<variant>.json`` and
@@ -48,10 +55,17 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
     fp = fingerprint(cfg, variant, data)
     if out.is_file() and (cached := json.loads(out.read_text())).get("fingerprint") == fp:
         return cached["metrics"]
-    model_dir = root / str(seed) / "models" / variant
-    train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
-                    Path("models/pretrain"), model_dir, root / str(seed) / "live" / variant,
-                    data_parallel(1, cfg.device.workers))
+    # Each seed trains in its own folder, the committed inputs linked in: its checkpoints and
+    # DVCLive staging (checkpoints/train_regressor/<variant>.*, under the working directory) stay
+    # apart from those of the same variant's other seeds, which --jobs runs at the same time.
+    seed_root = (root / str(seed)).resolve()
+    for path in LINKED:
+        link(seed_root, path)
+    model_dir = seed_root / "models" / variant
+    with contextlib.chdir(seed_root):
+        train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
+                        Path("models/pretrain"), model_dir, seed_root / "live" / variant,
+                        data_parallel(1, cfg.device.workers))
     device = select_device()
     _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index,
                                                  cfg.retrieval.metric), data,

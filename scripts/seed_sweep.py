@@ -21,7 +21,6 @@ in its own process on `device.workers` threads, so that they do not oversubscrib
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import multiprocessing
@@ -33,14 +32,10 @@ import numpy as np
 from shapepose.atomic import atomic_path
 from shapepose.config import Config, load_params, variant_of
 from shapepose.data.prepared import Prepared, load_prepared
-from shapepose.distributed import data_parallel
-from shapepose.evaluation.inference import load_regressor
-from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.reporting.claims import (CLAIMS, FIGURES, claims_table, figure, mean_std,
                                         per_category_table)
-from shapepose.train.regressor import fingerprint, train_regressor
-from shapepose.runtime import resolve_dtype, select_device
-from target_probe import link
+from shapepose.train.regressor import fingerprint
+from target_probe import evaluate_on_test, retrain
 
 #: The committed pipeline's products a seed run reads, linked into its folder.
 LINKED = ("data/prepared", "data/bins", "data/targets", "models/pretrain")
@@ -59,18 +54,8 @@ def run_seed(base: Config, data: Prepared, seed: int, variant: str, root: Path) 
     # DVCLive staging (checkpoints/train_regressor/<variant>.*, under the working directory) stay
     # apart from those of the same variant's other seeds, which --jobs runs at the same time.
     seed_root = (root / str(seed)).resolve()
-    for path in LINKED:
-        link(seed_root, path)
-    model_dir = seed_root / "models" / variant
-    with contextlib.chdir(seed_root):
-        train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
-                        Path("models/pretrain"), model_dir, seed_root / "live" / variant,
-                        data_parallel(1, cfg.device.workers))
-    device = select_device()
-    _, metrics = evaluate_variant(load_regressor(model_dir, device, cfg.retrieval.index,
-                                                 cfg.retrieval.metric), data,
-                                  list(cfg.data.categories), cfg.regressor.batch_size,
-                                  resolve_dtype(cfg.device.precision, device), device)
+    retrain(cfg, variant, seed_root, LINKED)
+    metrics = evaluate_on_test(seed_root / "models" / variant, cfg, data, cfg.retrieval.metric)
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps({"fingerprint": fp, "metrics": metrics}, indent=2) + "\n")
     return metrics

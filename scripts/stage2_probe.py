@@ -50,11 +50,8 @@ from shapepose.config import Config, from_container, load_params, validate
 from shapepose.data.prepared import load_prepared
 from shapepose.distributed import data_parallel
 from shapepose.errors import stage_main
-from shapepose.evaluation.inference import load_regressor
-from shapepose.evaluation.protocol import evaluate_variant
-from shapepose.runtime import resolve_dtype, select_device
 from shapepose.train.pretrain import fingerprint, pretrain_backbone
-from target_probe import link, retrain
+from target_probe import evaluate_on_test, link, retrain
 
 TUNABLE = ("regressor.", "pretrain.", "device.")
 LINKED = ("data/prepared", "data/bins", "data/targets")
@@ -78,17 +75,6 @@ def metric_val_top1(model_dir: Path) -> float | None:
         return None
     fitted = json.loads(meta_path.read_text()).get("retrieval_metric") or {}
     return (fitted.get("val_top1") or {}).get("mahalanobis")
-
-
-def test_figures(model_dir: Path, cfg: Config, metric: str) -> dict:
-    """The ``evaluate`` stage's metrics of the model in ``model_dir`` on the default test set,
-    retrieving under ``metric``."""
-    device = select_device()
-    trained = load_regressor(model_dir, device, cfg.retrieval.index, metric)
-    _, metrics = evaluate_variant(trained, load_prepared(Path("data/prepared")),
-                                  list(cfg.data.categories), cfg.regressor.batch_size,
-                                  resolve_dtype(cfg.device.precision, device), device)
-    return metrics
 
 
 def half_embedding_loss(part: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
@@ -193,7 +179,7 @@ def main() -> None:
     seconds = time.perf_counter() - start
     print(f"\n{args.variant}, validation rows held out of the training split, last epoch "
           f"(Top-1 by embedding where the variant has one); the probe trained in {seconds:.0f} s:\n")
-    probe_dir = Path("models") / args.variant
+    probe_dir = root / "models" / args.variant
     with_metric = cfg.variants[args.variant].embedding != "none" and cfg.retrieval.metric != "l2"
     if probe is not None:
         probe = {**probe, "top1_metric": metric_val_top1(probe_dir)}
@@ -203,7 +189,8 @@ def main() -> None:
                 ("Top-1 by L2", f"Top-1 under the {cfg.retrieval.metric} metric") if with_metric
                 else ("Top-1",))
     if args.test:
-        metrics = test_figures(probe_dir, cfg, cfg.retrieval.metric)
+        data = load_prepared(Path("data/prepared"))
+        metrics = evaluate_on_test(probe_dir, cfg, data, cfg.retrieval.metric)
         print("\nThe default test set, class means (for information: not for choosing settings):\n")
         print_table([(name, f["pose"]["mean"]["med_err_deg"], f["pose"]["mean"]["acc_pi6"],
                       f["retrieval"]["mean"]["top1"])
@@ -215,7 +202,7 @@ def main() -> None:
                 for name, f in ((baseline, committed_test), (" ".join(settings), metrics))
                 if f is not None))
         if with_metric:
-            by_l2 = [(name, test_figures(model_dir, cfg, "l2"))
+            by_l2 = [(name, evaluate_on_test(model_dir, cfg, data, "l2"))
                      for name, model_dir in ((baseline, committed_dir), (" ".join(settings), probe_dir))
                      if (model_dir / "meta.json").is_file()]
             print("\nTop-1 by L2 (the paper's search; the table's Top-1 is under the "

@@ -18,16 +18,19 @@ Trains in `experiments/target_probe/` (its own `data/targets`, checkpoints and m
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from shapepose.config import Config, load_params
-from shapepose.data.prepared import load_prepared
+from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.data.targets import read_targets, write_targets
 from shapepose.distributed import data_parallel
+from shapepose.evaluation.inference import load_regressor
+from shapepose.evaluation.protocol import evaluate_variant
+from shapepose.runtime import resolve_dtype, select_device
 from shapepose.train.regressor import train_regressor
 
 
@@ -51,14 +54,25 @@ def link(root: Path, path: str, source: Path | None = None) -> None:
 
 def retrain(cfg: Config, variant: str, root: Path, linked: tuple[str, ...]) -> dict[str, float]:
     """Train ``variant`` by ``cfg`` in ``root``, with the committed workspace's ``linked`` paths
-    linked in and its own checkpoints, model (``models/<variant>``) and DVCLive log; returns the
-    last epoch's validation figures. Leaves the working directory at ``root``."""
+    linked in and its own checkpoints, model (``root/models/<variant>``) and DVCLive log
+    (``root/live/<variant>``); returns the last epoch's validation figures. The working directory
+    is ``root`` while it trains (so that its checkpoints/ stay apart from the pipeline's and from
+    other runs') and the caller's again afterwards."""
     for path in linked:
         link(root, path)
-    os.chdir(root)  # checkpoints/ of the probe stay apart from the pipeline's
-    return train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"), Path("data/targets"),
-                           Path("models/pretrain"), Path("models") / variant, Path("live") / variant,
-                           data_parallel(1, cfg.device.workers))
+    with contextlib.chdir(root):
+        return train_regressor(cfg, variant, Path("data/prepared"), Path("data/bins"),
+                               Path("data/targets"), Path("models/pretrain"), Path("models") / variant,
+                               Path("live") / variant, data_parallel(1, cfg.device.workers))
+
+
+def evaluate_on_test(model_dir: Path, cfg: Config, data: Prepared, metric: str) -> dict:
+    """The ``evaluate`` stage's metrics of the model in ``model_dir`` on the default test set of
+    ``data``, retrieving under ``metric``."""
+    device = select_device()
+    trained = load_regressor(model_dir, device, cfg.retrieval.index, metric)
+    return evaluate_variant(trained, data, list(cfg.data.categories), cfg.regressor.batch_size,
+                            resolve_dtype(cfg.device.precision, device), device)[1]
 
 
 def main() -> None:

@@ -7,6 +7,7 @@ so two seeds of one variant at once keep their checkpoints and DVCLive logs apar
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -62,7 +63,7 @@ def test_two_seeds_of_one_variant_keep_their_checkpoints_apart(
         seen.append(resume_path("train_regressor", variant).resolve())
         raise _Stop
 
-    monkeypatch.setattr(sweep, "train_regressor", trainer)
+    monkeypatch.setattr(sys.modules["target_probe"], "train_regressor", trainer)  # retrain's
     base, data = load_params(), load_prepared("data/prepared")
     for seed in (1, 2):
         with pytest.raises(_Stop):

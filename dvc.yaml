@@ -198,6 +198,7 @@ stages:
       - src/shapepose/geometry/so3_grid.py
       - src/shapepose/losses.py
       - src/shapepose/models/regression.py
+      - src/shapepose/models/window_conv.py
       - src/shapepose/parallel.py
       - src/shapepose/runtime.py
       - src/shapepose/train/batches.py
@@ -245,6 +246,7 @@ stages:
         - src/shapepose/geometry
         - src/shapepose/losses.py
         - src/shapepose/models/regression.py
+        - src/shapepose/models/window_conv.py
         - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
         - src/shapepose/retrieval_metric.py
@@ -297,6 +299,7 @@ stages:
         - src/shapepose/evaluation
         - src/shapepose/geometry
         - src/shapepose/models/regression.py
+        - src/shapepose/models/window_conv.py
         - src/shapepose/parallel.py
         - src/shapepose/retrieval_index.py
         - src/shapepose/retrieval_metric.py

@@ -2,9 +2,14 @@
 
 1. Training images/s (forward, backward and AdamW step of the whole regression network with a
    32-bin head, bf16 autocast, channels-last, as `train_regressor` runs it) of each backbone at the
-   profile's input size, with the ratio to ``resnet10``.
-2. One 3x3 convolution of each ResNet stage at its map size, forward+backward: at 64 px the last
-   stage works on 2x2 maps, where 512 channels cost several times what their FLOPs predict.
+   profile's input size, with the ratio to ``resnet10``. The candidates are run twice, interleaved
+   (``resnet10, resnet10s, ..., resnet10, resnet10s, ...``), and each gets its better round: the
+   host's speed drifts by 10% within minutes, which one pass would read as a difference.
+   ``resnet10s4 (stock)`` is the same network with oneDNN's weight gradient everywhere instead of
+   the matrix product on small maps (:mod:`shapepose.models.window_conv`).
+2. One 3x3 convolution of each ResNet stage at its map size, forward+backward, with oneDNN's weight
+   gradient and with the matrix product: at 64 px the last stage works on 2x2 maps, where 512
+   channels cost several times what their FLOPs predict.
 
 Run: `python benchmarks/bench_backbones.py [--size 64] [--batch 64] [--threads 2] [--precision bf16]`
 (``--precision fp32``: no autocast; on a CPU without bf16 instructions, bf16 is emulated and many
@@ -19,6 +24,7 @@ import time
 import torch
 
 from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.models.window_conv import WindowGradConv2d, use_window_weight_grad
 from shapepose.runtime import autocast, resolve_dtype, set_threads
 
 
@@ -32,8 +38,12 @@ def images_per_s(step, batch: int, repeats: int = 8) -> float:
     return batch * repeats / (time.perf_counter() - tic)
 
 
-def network_step(backbone: str, size: int, batch: int, dtype: torch.dtype | None):
+def network_step(backbone: str, size: int, batch: int, dtype: torch.dtype | None, window: bool = True):
     model = RegressionNet(RegressorSpec(backbone, "none", 79, 32, 27)).to(memory_format=torch.channels_last)
+    if not window:
+        for module in model.modules():
+            if type(module) is WindowGradConv2d:
+                module.__class__ = torch.nn.Conv2d
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
 
@@ -47,8 +57,10 @@ def network_step(backbone: str, size: int, batch: int, dtype: torch.dtype | None
     return step
 
 
-def conv_step(channels: int, side: int, batch: int, dtype: torch.dtype | None):
+def conv_step(channels: int, side: int, batch: int, dtype: torch.dtype | None, window: bool):
     conv = torch.nn.Conv2d(channels, channels, 3, padding=1, bias=False).to(memory_format=torch.channels_last)
+    if window:
+        use_window_weight_grad(conv)
     x = torch.randn(batch, channels, side, side).contiguous(memory_format=torch.channels_last).requires_grad_()
 
     def step() -> None:
@@ -69,18 +81,25 @@ def main() -> None:
     dtype = resolve_dtype(args.precision, torch.device("cpu"))
     print(f"training step, {args.size} px, batch {args.batch}, {args.threads} threads, "
           f"{args.precision}")
-    base = None
-    for backbone in ("resnet10", "resnet10s", "resnet18"):
-        rate = images_per_s(network_step(backbone, args.size, args.batch, dtype), args.batch)
-        base = base or rate
-        print(f"  {backbone:<10} {rate:7.0f} images/s  x{rate / base:.2f}")
+    candidates = ("resnet10", "resnet10s", "resnet10s4", "resnet10s4 (stock)", "resnet8s4", "resnet18")
+    steps = {name: network_step(name.split()[0], args.size, args.batch, dtype, "stock" not in name)
+             for name in candidates}
+    rates = {name: 0.0 for name in candidates}
+    for _ in range(2):
+        for name in candidates:
+            rates[name] = max(rates[name], images_per_s(steps[name], args.batch))
+    for name in candidates:
+        print(f"  {name:<18} {rates[name]:7.0f} images/s  x{rates[name] / rates['resnet10']:.2f}")
     print("one 3x3 convolution per stage, forward+backward (the stage's map at this input size)")
     side = args.size // 4
+    print("  (oneDNN's weight gradient | the matrix product of shapepose.models.window_conv)")
     for channels in (64, 128, 256, 512):
-        rate = images_per_s(conv_step(channels, side, args.batch, dtype), args.batch)
         macs = 2 * 3 * 9 * channels * channels * side * side  # fwd + 2 bwd products, per image
-        print(f"  {channels:>3} channels at {side}x{side}: {rate:7.0f} images/s, "
-              f"{rate * macs / 1e9:6.1f} GMAC/s")
+        cells = []
+        for window in (False, True):
+            rate = images_per_s(conv_step(channels, side, args.batch, dtype, window), args.batch)
+            cells.append(f"{rate:7.0f} images/s, {rate * macs / 1e9:6.1f} GMAC/s")
+        print(f"  {channels:>3} channels at {side}x{side}: " + " | ".join(cells))
         side = max(1, side // 2)
 
 

@@ -18,7 +18,7 @@ from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_sixd, random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss
-from shapepose.models.regression import RegressionNet, RegressorSpec
+from shapepose.models.regression import FEATURE_DIMS, RegressionNet, RegressorSpec, build_backbone
 from shapepose.train.regressor import ShapeRanking, total_loss
 
 
@@ -81,6 +81,36 @@ def test_output_shapes(embedding: str) -> None:
     assert out["shape_logits"].shape == (3, 7)
     assert out["bin_logits"].shape == (3, 8) and out["sixd"].shape == (3, 8, 6)
     assert out["t_logits"].shape == (3, 27) and out["t_residual"].shape == (3, 27, 3)
+
+
+@pytest.mark.parametrize("name", ["resnet10s", "resnet10s4", "resnet8s4"])
+def test_backbones_give_their_feature_at_the_profiles_input_sizes(name: str) -> None:
+    net = build_backbone(name).eval()
+    for size in (32, 64):
+        assert net(torch.randn(2, 3, size, size)).shape == (2, FEATURE_DIMS[name])
+
+
+def test_the_stride4_stem_sees_the_first_stage_at_a_quarter_size() -> None:
+    """``resnet10s4`` feeds its first stage the stock stem's 1/4-size maps from one convolution,
+    and ``resnet8s4`` ends at the third stage: 4x4 maps at 64 px."""
+    stock, fast, short = (build_backbone(n) for n in ("resnet10s", "resnet10s4", "resnet8s4"))
+    x = torch.randn(1, 3, 64, 64)
+    stem_out = fast.conv1(x)
+    assert stem_out.shape == stock.maxpool(stock.relu(stock.bn1(stock.conv1(x)))).shape == (1, 64, 16, 16)
+    assert isinstance(fast.maxpool, torch.nn.Identity)
+    maps = short.layer3(short.layer2(short.layer1(short.relu(short.bn1(short.conv1(x))))))
+    assert maps.shape == (1, 256, 4, 4) and isinstance(short.layer4, torch.nn.Identity)
+    assert sum(p.numel() for p in short.parameters()) < sum(p.numel() for p in fast.parameters())
+
+
+def test_a_saved_backbone_loads_back_into_its_own_kind_only(tmp_path) -> None:
+    net = build_backbone("resnet8s4")
+    path = tmp_path / "backbone.pt"
+    torch.save(net.state_dict(), path)
+    again = build_backbone("resnet8s4", path)
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), again.state_dict().values()))
+    with pytest.raises(ValueError, match="not a resnet10s4 state_dict"):
+        build_backbone("resnet10s4", path)
 
 
 def test_disentangled_heads_read_only_their_half() -> None:

@@ -22,7 +22,7 @@ from shapepose.errors import ConfigError
 
 EMBEDDING_KINDS = ("disentangled", "entangled")
 VARIANT_EMBEDDINGS = ("none",) + EMBEDDING_KINDS
-BACKBONES = ("resnet10", "resnet10s", "resnet18", "resnet34", "resnet50")
+BACKBONES = ("resnet8s4", "resnet10", "resnet10s", "resnet10s4", "resnet18", "resnet34", "resnet50")
 PRECISIONS = ("fp32", "bf16", "auto")
 SCHEDULES = ("constant", "onecycle")        # shapepose.train.schedule
 BCE_REDUCTIONS = ("mean", "sum")            # shapepose.losses.rotation_bin_loss

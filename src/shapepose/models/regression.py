@@ -20,7 +20,10 @@ from torch import nn
 from torchvision.models import resnet
 from torchvision.models.resnet import BasicBlock
 
-FEATURE_DIMS = {"resnet10": 512, "resnet10s": 256, "resnet18": 512, "resnet34": 512, "resnet50": 2048}
+from shapepose.models.window_conv import use_window_weight_grad
+
+FEATURE_DIMS = {"resnet8s4": 256, "resnet10": 512, "resnet10s": 256, "resnet10s4": 256, "resnet18": 512,
+                "resnet34": 512, "resnet50": 2048}
 
 
 @dataclass
@@ -56,17 +59,37 @@ def _slim_last_stage(net: resnet.ResNet) -> None:
             nn.init.zeros_(module.bias)
 
 
+def _stride4_stem(net: resnet.ResNet) -> None:
+    """Replace the 7x7 stride-2 convolution and the 3x3 stride-2 max-pool by one 7x7 convolution of
+    stride 4 (He et al.'s initialisation): the first stage sees the same 1/4-size maps.
+
+    At 64 px the stock stem's BatchNorm, ReLU and max-pool run on 32x32 maps of 64 channels:
+    memory-bound element-wise work that is about a third of a ResNet-10s training step on this
+    CPU (benchmarks/bench_backbones.py)."""
+    net.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=4, padding=3, bias=False)
+    nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
+    net.maxpool = nn.Identity()
+
+
 def build_backbone(name: str, pretrained_weights: str | Path | None = None) -> nn.Module:
-    """A torchvision ResNet without its classifier; ``resnet10`` is BasicBlock [1, 1, 1, 1] and
-    ``resnet10s`` the same with a 256-channel last stage (:func:`_slim_last_stage`).
+    """A torchvision ResNet without its classifier; ``resnet10`` is BasicBlock [1, 1, 1, 1],
+    ``resnet10s`` the same with a 256-channel last stage (:func:`_slim_last_stage`),
+    ``resnet10s4`` ``resnet10s`` with a stride-4 stem (:func:`_stride4_stem`), and ``resnet8s4``
+    ``resnet10s4`` without its last stage (the 256-channel feature of the third stage, on 4x4 maps
+    at 64 px).
 
     ``pretrained_weights`` is a local torchvision ``state_dict`` file (e.g. ImageNet weights); its
-    ``fc`` entries are ignored.
+    ``fc`` entries are ignored. Its convolutions train on CPU with the matrix-product weight
+    gradient on small maps (:mod:`shapepose.models.window_conv`).
     """
-    if name in ("resnet10", "resnet10s"):
+    if name in ("resnet10", "resnet10s", "resnet10s4", "resnet8s4"):
         net = resnet.ResNet(BasicBlock, [1, 1, 1, 1])
-        if name == "resnet10s":
+        if name in ("resnet10s", "resnet10s4"):
             _slim_last_stage(net)
+        if name in ("resnet10s4", "resnet8s4"):
+            _stride4_stem(net)
+        if name == "resnet8s4":
+            net.layer4 = nn.Identity()
     elif name in ("resnet18", "resnet34", "resnet50"):
         net = getattr(resnet, name)(weights=None)
     else:
@@ -79,7 +102,7 @@ def build_backbone(name: str, pretrained_weights: str | Path | None = None) -> n
             raise ValueError(f"{pretrained_weights}: not a {name} state_dict "
                              f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     net.fc = nn.Identity()
-    return net
+    return use_window_weight_grad(net)
 
 
 class RegressionNet(nn.Module):

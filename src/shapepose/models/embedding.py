@@ -22,6 +22,16 @@ INPUT_SIZE = 32
 TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-pool 2 (6³)
 
 
+class ExactMaxPool3d(nn.MaxPool3d):
+    """Max-pooling in the dtype of its input. CPU autocast runs ``max_pool3d`` in fp32, which
+    copies the bf16 maps to fp32 and the gradient back, 8% of a bf16 training step, for the same
+    values: a maximum, and the scatter of its gradient, are exact in any precision."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return super().forward(x)
+
+
 class EmbeddingNet(nn.Module):
     """VoxNet trunk -> ``dim`` embedding -> shape logits, N bin logits and N 6D deltas."""
 
@@ -43,7 +53,7 @@ class EmbeddingNet(nn.Module):
         self.trunk = nn.Sequential(
             nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
-            nn.MaxPool3d(2), nn.Dropout(0.3 * dropout),
+            ExactMaxPool3d(2), nn.Dropout(0.3 * dropout),
             nn.Flatten(), nn.Linear(TRUNK_FEATURES, dim),
         )
         head_in = dim // 2 if embedding == "disentangled" else dim

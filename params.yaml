@@ -88,7 +88,7 @@ regressor:
     delta_r: 1.0
     bin_t: 1.0
     delta_t: 1.0
-  backbone: resnet10s
+  backbone: resnet10s4
   image_size: 64
   epochs: 3
   batch_size: 64

@@ -2,11 +2,11 @@
 
 1. Training images/s (forward, backward and AdamW step of the whole regression network with a
    32-bin head, bf16 autocast, channels-last, as `train_regressor` runs it) of each backbone at the
-   profile's input size, with the ratio to ``resnet10``. The candidates are run twice, interleaved
+   profile's input size, with the ratio to ``resnet10``. The candidates are run four times, interleaved
    (``resnet10, resnet10s, ..., resnet10, resnet10s, ...``), and each gets its better round: the
    host's speed drifts by 10% within minutes, which one pass would read as a difference.
-   ``resnet10s4 (stock)`` is the same network with oneDNN's weight gradient everywhere instead of
-   the matrix product on small maps (:mod:`shapepose.models.window_conv`).
+   A ``(stock)`` row is the same network with oneDNN's weight gradient everywhere instead of the
+   matrix product on small maps (:mod:`shapepose.models.window_conv`).
 2. One 3x3 convolution of each ResNet stage at its map size, forward+backward, with oneDNN's weight
    gradient and with the matrix product: at 64 px the last stage works on 2x2 maps, where 512
    channels cost several times what their FLOPs predict.
@@ -39,12 +39,13 @@ def images_per_s(step, batch: int, repeats: int = 8) -> float:
 
 
 def network_step(backbone: str, size: int, batch: int, dtype: torch.dtype | None, window: bool = True):
-    model = RegressionNet(RegressorSpec(backbone, "none", 79, 32, 27)).to(memory_format=torch.channels_last)
+    model = RegressionNet(RegressorSpec(backbone, "disentangled", 79, 32, 27)).to(
+        memory_format=torch.channels_last)
     if not window:
         for module in model.modules():
             if type(module) is WindowGradConv2d:
                 module.__class__ = torch.nn.Conv2d
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, fused=True)  # as the stages train
     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
 
     def step() -> None:
@@ -81,11 +82,12 @@ def main() -> None:
     dtype = resolve_dtype(args.precision, torch.device("cpu"))
     print(f"training step, {args.size} px, batch {args.batch}, {args.threads} threads, "
           f"{args.precision}")
-    candidates = ("resnet10", "resnet10s", "resnet10s4", "resnet10s4 (stock)", "resnet8s4", "resnet18")
+    candidates = ("resnet10", "resnet10s", "resnet10s (stock)", "resnet10s4", "resnet10s4 (stock)",
+                  "resnet8s4", "resnet18")
     steps = {name: network_step(name.split()[0], args.size, args.batch, dtype, "stock" not in name)
              for name in candidates}
     rates = {name: 0.0 for name in candidates}
-    for _ in range(2):
+    for _ in range(4):
         for name in candidates:
             rates[name] = max(rates[name], images_per_s(steps[name], args.batch))
     for name in candidates:

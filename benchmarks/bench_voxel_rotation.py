@@ -1,6 +1,7 @@
 """Online voxel rotation: the point-scatter VolumeRotator against trilinear / nearest
 ``grid_sample`` of the canonical grid, in volumes/s and fidelity (IoU against voxelizing the rotated
-mesh directly), and both against the embedding network's training step (fp32 and bf16) and
+mesh directly), and both against the embedding network's training step (fp32, bf16, and bf16 with
+the stock ``nn.MaxPool3d``, which CPU autocast runs in fp32: what ``ExactMaxPool3d`` saves) and
 forward pass, each in the contiguous and the channels-last 3D memory layout.
 
 Run: ``.venv/bin/python benchmarks/bench_voxel_rotation.py [--batches 10] [--threads 2]``.
@@ -22,7 +23,7 @@ from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
-from shapepose.models.embedding import EmbeddingNet
+from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d
 from shapepose.synth.cad import build_database
 from shapepose.runtime import autocast
 
@@ -41,6 +42,22 @@ def grid_sample_rotate(grids: torch.Tensor, ids: torch.Tensor, R: torch.Tensor,
 
 # The memory layouts of the 3D convolutions: the stages run the first.
 LAYOUTS = {"contiguous": torch.contiguous_format, "channels_last_3d": torch.channels_last_3d}
+
+
+def training_step(net: EmbeddingNet, x: torch.Tensor, dtype: torch.dtype | None, ids: torch.Tensor,
+                  labels: torch.Tensor, deltas: torch.Tensor):
+    """One AdamW step of ``net`` on the batch ``x`` (autocast to ``dtype``), as Stage I trains."""
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+
+    def step() -> None:
+        with autocast(torch.device("cpu"), dtype):
+            out = net(x)
+        loss = (shape_loss(out["shape_logits"], ids) + rotation_bin_loss(out["bin_logits"], labels)
+                + rotation_delta_loss(out["sixd"], deltas, labels))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return step
 
 
 def rate(fn, batches: int, batch: int) -> float:
@@ -97,31 +114,32 @@ def main() -> None:
     volume = rotator(ids, R)
     labels, deltas = codec.encode(R)
     scatter = rates["point scatter (VolumeRotator)"]
-    print(f"\n{'embedding network (batch %d)' % args.batch:46s} {'volumes/s':>10s} {'rotation share':>15s}")
+    print(f"\n{'embedding network (batch %d)' % args.batch:52s} {'volumes/s':>10s} {'rotation share':>15s}")
+    steps = (("fp32", None, False), ("bf16 autocast", torch.bfloat16, False),
+             ("bf16 autocast, fp32 max-pool", torch.bfloat16, True))
     for layout, memory_format in LAYOUTS.items():
-        for label, dtype in (("fp32", None), ("bf16 autocast", torch.bfloat16)):
+        x = volume.contiguous(memory_format=memory_format)
+        step_fns = {}
+        for label, dtype, stock_pool in steps:
             torch.manual_seed(0)
-            net = EmbeddingNet("disentangled", len(meshes), 32, dropout=False).to(  # as the cpu profile
-                memory_format=memory_format)
-            x = volume.contiguous(memory_format=memory_format)
-            opt = torch.optim.Adam(net.parameters(), lr=1e-4)
-
-            def step() -> None:
-                with autocast(torch.device("cpu"), dtype):
-                    out = net(x)
-                loss = (shape_loss(out["shape_logits"], ids) + rotation_bin_loss(out["bin_logits"], labels)
-                        + rotation_delta_loss(out["sixd"], deltas, labels))
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-
-            step_rate = rate(step, args.batches, args.batch)
-            print(f"{'training step, ' + label + ', ' + layout:46s} {step_rate:10.0f} "
+            net = EmbeddingNet("disentangled", len(meshes), 32, dropout=False,  # as the cpu profile
+                               pose_hidden=512).to(memory_format=memory_format)
+            if stock_pool:  # nn.MaxPool3d, which CPU autocast runs in fp32 (ExactMaxPool3d's reason)
+                assert isinstance(net.trunk[5], ExactMaxPool3d)
+                net.trunk[5] = torch.nn.MaxPool3d(2)
+            step_fns[label] = training_step(net, x, dtype, ids, labels, deltas)
+        # Interleaved rounds, each step's best: the host's speed drifts within minutes.
+        best = {label: 0.0 for label in step_fns}
+        for _ in range(3):
+            for label, step in step_fns.items():
+                best[label] = max(best[label], rate(step, args.batches, args.batch))
+        for label, step_rate in best.items():
+            print(f"{'training step, ' + label + ', ' + layout:52s} {step_rate:10.0f} "
                   f"{step_rate / scatter:14.1%}")
         net.eval()
         with torch.no_grad():
             forward_rate = rate(lambda: net(x), args.batches, args.batch)
-        print(f"{'forward (eval, fp32), ' + layout:46s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
+        print(f"{'forward (eval, fp32), ' + layout:52s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
     print("\nrotation share = time to rotate a batch (point scatter) / time of one step; "
           "train_embedding and embed_targets run channels_last_3d")
 

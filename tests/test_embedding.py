@@ -20,7 +20,7 @@ from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
-from shapepose.models.embedding import EmbeddingNet
+from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d
 from shapepose.train.embedding import epoch_samples
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,6 +79,31 @@ def test_triplet_epochs_hold_pairs_of_one_model_under_two_rotations() -> None:
     assert sorted(ids[0::2][:7].tolist()) == list(range(7))       # still balanced over models
     plain, _, _ = epoch_samples(n_shapes=7, count=64, seed=0, epoch=3)
     assert not torch.equal(plain[0::2], plain[1::2])
+
+
+def test_the_bf16_max_pool_trains_to_the_same_bits_as_autocasts_fp32_one() -> None:
+    """ExactMaxPool3d skips autocast's fp32 copy: the maximum and the scatter of its gradient are
+    exact in bf16, so three training steps give bit-identical weights."""
+    x = (torch.rand(8, 1, 32, 32, 32, generator=torch.Generator().manual_seed(0)) > 0.8).float()
+    weights = []
+    for pool in (ExactMaxPool3d(2), torch.nn.MaxPool3d(2)):
+        torch.manual_seed(0)
+        net = EmbeddingNet("disentangled", 5, 8, dim=32, dropout=False, pose_hidden=16)
+        assert isinstance(net.trunk[5], ExactMaxPool3d)
+        net.trunk[5] = pool
+        opt = torch.optim.AdamW(net.parameters(), 1e-3)
+        for _ in range(3):
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                out = net(x)
+            loss = out["embedding"].float().square().mean() + out["bin_logits"].float().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        weights.append([p.detach().clone() for p in net.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(*weights))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pooled = ExactMaxPool3d(2)(torch.randn(2, 3, 4, 4, 4).bfloat16())
+    assert pooled.dtype == torch.bfloat16
 
 
 def test_trunk_is_voxnet_sized() -> None:

@@ -22,8 +22,8 @@ from torchvision.models.resnet import BasicBlock
 
 from shapepose.models.window_conv import use_window_weight_grad
 
-FEATURE_DIMS = {"resnet8s4": 256, "resnet10": 512, "resnet10s": 256, "resnet10s4": 256, "resnet18": 512,
-                "resnet34": 512, "resnet50": 2048}
+FEATURE_DIMS = {"resnet8s4": 256, "resnet10": 512, "resnet10s": 256, "resnet10s4": 256,
+                "resnet18": 512, "resnet34": 512, "resnet50": 2048}
 
 
 @dataclass

@@ -2,12 +2,13 @@
 
 oneDNN's backward-weights kernel runs at a fraction of its forward speed on the small maps of the
 last ResNet stages at 64 px: for a 256-channel 3x3 convolution in bf16 on one thread, 4x4 maps
-take 9-10 ms against 1.6 ms forward, 2x2 maps 7-8 ms against 1.2 ms
-(``python benchmarks/bench_backbones.py``, its last table). On these maps the weight gradient is
-cheap to write as a matrix product: the output gradient, (positions, out channels), times the
-input's kernel windows, (positions, in channels x taps), an im2col of a few thousand rows. The
-forward pass and the input gradient stay oneDNN's; the weight gradient is the same sum in another
-order (equal up to rounding), so nothing else changes.
+took 9-10 ms against 1.6 ms forward, 2x2 maps 7-8 ms against 1.2 ms (a micro-benchmark of
+``aten.convolution_backward``). ``python benchmarks/bench_backbones.py`` times one convolution's
+forward and backward both ways (its last table) and whole training steps. On these maps the
+weight gradient is cheap to write as a matrix product: the output gradient, (positions, out
+channels), times the input's kernel windows, (positions, in channels x taps), an im2col of a few
+thousand rows. The forward pass and the input gradient stay oneDNN's; the weight gradient is the
+same sum in another order (equal up to rounding), so nothing else changes.
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ class _WindowGradConv(torch.autograd.Function):
     """conv2d without bias (square kernel, stride and padding) with :func:`window_weight_grad`."""
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, stride: int, padding: int) -> torch.Tensor:
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, stride: int,
+                padding: int) -> torch.Tensor:
         ctx.save_for_backward(x, weight)
         ctx.stride, ctx.padding = stride, padding
         return F.conv2d(x, weight, None, stride, padding)

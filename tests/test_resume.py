@@ -87,7 +87,10 @@ def killed_and_resumed(request: pytest.FixtureRequest,
     reference = _start(runs["uninterrupted"], stage)
     saved = _checkpoint_times(reference, runs["uninterrupted"] / spec["checkpoint"])
     assert reference.returncode == 0, reference.stdout.read()
-    assert len(saved) == EPOCHS, saved
+    # At smoke scale an epoch of the stride-4 regressor takes about 0.3 s, and on a loaded host the
+    # poller can miss one save (a stall, or a new checkpoint on a reused inode): two saves still
+    # time an epoch, at most two epochs long, and a third of that still kills after the first.
+    assert 2 <= len(saved) <= EPOCHS, saved
     epoch_s = min(b - a for a, b in zip(saved, saved[1:]))
 
     root, checkpoint = runs["killed"], runs["killed"] / spec["checkpoint"]

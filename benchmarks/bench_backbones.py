@@ -26,6 +26,7 @@ import torch
 from shapepose.models.regression import RegressionNet, RegressorSpec
 from shapepose.models.window_conv import WindowGradConv2d, use_window_weight_grad
 from shapepose.runtime import autocast, resolve_dtype, set_threads
+from shapepose.train.schedule import make_optimizer
 
 
 def images_per_s(step, batch: int, repeats: int = 8) -> float:
@@ -45,7 +46,7 @@ def network_step(backbone: str, size: int, batch: int, dtype: torch.dtype | None
         for module in model.modules():
             if type(module) is WindowGradConv2d:
                 module.__class__ = torch.nn.Conv2d
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3, fused=True)  # as the stages train
+    optimizer = make_optimizer(model, lr=1e-3, weight_decay=0.05)  # the stages' optimiser
     images = torch.randn(batch, 3, size, size).contiguous(memory_format=torch.channels_last)
 
     def step() -> None:

@@ -25,6 +25,7 @@ from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
 from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d
 from shapepose.synth.cad import build_database
+from shapepose.train.schedule import make_optimizer
 from shapepose.runtime import autocast
 
 
@@ -47,7 +48,7 @@ LAYOUTS = {"contiguous": torch.contiguous_format, "channels_last_3d": torch.chan
 def training_step(net: EmbeddingNet, x: torch.Tensor, dtype: torch.dtype | None, ids: torch.Tensor,
                   labels: torch.Tensor, deltas: torch.Tensor):
     """One AdamW step of ``net`` on the batch ``x`` (autocast to ``dtype``), as Stage I trains."""
-    opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+    opt = make_optimizer(net, lr=1e-4, weight_decay=0.0)
 
     def step() -> None:
         with autocast(torch.device("cpu"), dtype):

@@ -1,8 +1,9 @@
 """Online voxel rotation: the point-scatter VolumeRotator against trilinear / nearest
 ``grid_sample`` of the canonical grid, in volumes/s and fidelity (IoU against voxelizing the rotated
-mesh directly), and both against the embedding network's training step (fp32, bf16, and bf16 with
-the stock ``nn.MaxPool3d``, which CPU autocast runs in fp32: what ``ExactMaxPool3d`` saves) and
-forward pass, each in the contiguous and the channels-last 3D memory layout.
+mesh directly), and both against the embedding network's training step (fp32; bf16; bf16 with the
+stock ``nn.MaxPool3d``, which CPU autocast runs in fp32: what ``ExactMaxPool3d`` saves; bf16 with a
+stock ``nn.Conv3d`` first layer: what ``SpaceToDepthConv3d`` saves) and forward pass, each in the
+contiguous and the channels-last 3D memory layout.
 
 Run: ``.venv/bin/python benchmarks/bench_voxel_rotation.py [--batches 10] [--threads 2]``.
 Uses the SynthPascal CAD database (built in memory, no pipeline run needed).
@@ -23,7 +24,7 @@ from shapepose.geometry.bins import RotationCodec
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins
 from shapepose.losses import rotation_bin_loss, rotation_delta_loss, shape_loss
-from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d
+from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d, SpaceToDepthConv3d
 from shapepose.synth.cad import build_database
 from shapepose.train.schedule import make_optimizer
 from shapepose.runtime import autocast
@@ -115,19 +116,26 @@ def main() -> None:
     volume = rotator(ids, R)
     labels, deltas = codec.encode(R)
     scatter = rates["point scatter (VolumeRotator)"]
-    print(f"\n{'embedding network (batch %d)' % args.batch:52s} {'volumes/s':>10s} {'rotation share':>15s}")
-    steps = (("fp32", None, False), ("bf16 autocast", torch.bfloat16, False),
-             ("bf16 autocast, fp32 max-pool", torch.bfloat16, True))
+    print(f"\n{'embedding network (batch %d)' % args.batch:62s} {'volumes/s':>10s} {'rotation share':>15s}")
+    steps = (("fp32", None, ""), ("bf16 autocast", torch.bfloat16, ""),
+             ("bf16 autocast, fp32 max-pool", torch.bfloat16, "pool"),
+             ("bf16 autocast, stock strided conv1", torch.bfloat16, "conv1"))
     for layout, memory_format in LAYOUTS.items():
         x = volume.contiguous(memory_format=memory_format)
         step_fns = {}
-        for label, dtype, stock_pool in steps:
+        for label, dtype, stock in steps:
             torch.manual_seed(0)
             net = EmbeddingNet("disentangled", len(meshes), 32, dropout=False,  # as the cpu profile
-                               pose_hidden=512).to(memory_format=memory_format)
-            if stock_pool:  # nn.MaxPool3d, which CPU autocast runs in fp32 (ExactMaxPool3d's reason)
+                               pose_hidden=512)
+            if stock == "pool":  # nn.MaxPool3d, which CPU autocast runs in fp32 (ExactMaxPool3d's reason)
                 assert isinstance(net.trunk[5], ExactMaxPool3d)
                 net.trunk[5] = torch.nn.MaxPool3d(2)
+            if stock == "conv1":  # the same weights in oneDNN's strided one-channel kernel
+                assert isinstance(net.trunk[0], SpaceToDepthConv3d)
+                conv = torch.nn.Conv3d(1, 32, kernel_size=5, stride=2)
+                conv.load_state_dict(net.trunk[0].state_dict())
+                net.trunk[0] = conv
+            net = net.to(memory_format=memory_format)
             step_fns[label] = training_step(net, x, dtype, ids, labels, deltas)
         # Interleaved rounds, each step's best: the host's speed drifts within minutes.
         best = {label: 0.0 for label in step_fns}
@@ -135,12 +143,12 @@ def main() -> None:
             for label, step in step_fns.items():
                 best[label] = max(best[label], rate(step, args.batches, args.batch))
         for label, step_rate in best.items():
-            print(f"{'training step, ' + label + ', ' + layout:52s} {step_rate:10.0f} "
+            print(f"{'training step, ' + label + ', ' + layout:62s} {step_rate:10.0f} "
                   f"{step_rate / scatter:14.1%}")
         net.eval()
         with torch.no_grad():
             forward_rate = rate(lambda: net(x), args.batches, args.batch)
-        print(f"{'forward (eval, fp32), ' + layout:52s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
+        print(f"{'forward (eval, fp32), ' + layout:62s} {forward_rate:10.0f} {forward_rate / scatter:14.1%}")
     print("\nrotation share = time to rotate a batch (point scatter) / time of one step; "
           "train_embedding and embed_targets run channels_last_3d")
 

@@ -20,7 +20,10 @@ from shapepose.data.meshes import CadModel, write_cad_models
 from shapepose.data.instances import ROTATION_COLUMNS
 from shapepose.geometry.rotations import random_rotations
 from shapepose.geometry.so3_grid import rotation_bins, write_bins
-from shapepose.models.embedding import EmbeddingNet, ExactMaxPool3d
+import torch.nn.functional as F
+
+from shapepose.models.embedding import (EmbeddingNet, ExactMaxPool3d, SpaceToDepthConv3d,
+                                         space_to_depth_conv3d)
 from shapepose.train.embedding import epoch_samples
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +107,50 @@ def test_the_bf16_max_pool_trains_to_the_same_bits_as_autocasts_fp32_one() -> No
     with torch.autocast("cpu", dtype=torch.bfloat16):
         pooled = ExactMaxPool3d(2)(torch.randn(2, 3, 4, 4, 4).bfloat16())
     assert pooled.dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize("kernel,stride,size", [(5, 2, (12, 8, 10)), (3, 2, (8, 8, 8)),
+                                                 (4, 2, (10, 12, 8)), (5, 3, (9, 12, 15))])
+def test_space_to_depth_is_the_strided_convolution(kernel: int, stride: int,
+                                                   size: tuple[int, int, int]) -> None:
+    """In fp64 the rearranged stride-1 convolution gives the strided one's output and gradients
+    (the same products, summed in another order)."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 2, *size, dtype=torch.float64, generator=g, requires_grad=True)
+    w = torch.randn(3, 2, kernel, kernel, kernel, dtype=torch.float64, generator=g, requires_grad=True)
+    b = torch.randn(3, dtype=torch.float64, generator=g, requires_grad=True)
+    grad = None
+    results = []
+    for conv in (lambda: F.conv3d(x, w, b, stride=stride), lambda: space_to_depth_conv3d(x, w, b, stride)):
+        out = conv()
+        grad = torch.randn(out.shape, dtype=torch.float64, generator=g) if grad is None else grad
+        results.append([out, *torch.autograd.grad(out, (x, w, b), grad)])
+    for ours, reference in zip(results[1], results[0]):
+        assert ours.shape == reference.shape
+        torch.testing.assert_close(ours, reference, rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="multiples of stride 2"):
+        space_to_depth_conv3d(torch.zeros(1, 1, 9, 8, 8), torch.zeros(1, 1, 3, 3, 3), None, 2)
+
+
+def test_the_first_layer_rearranges_in_bf16_on_cpu_only() -> None:
+    """Stage I's conv1 is a plain nn.Conv3d in fp32 (bit-equal output, same state_dict keys) and
+    takes the space-to-depth path under bf16 autocast, equal to the stock kernel up to bf16."""
+    torch.manual_seed(0)
+    ours = SpaceToDepthConv3d(1, 32, kernel_size=5, stride=2)
+    stock = torch.nn.Conv3d(1, 32, kernel_size=5, stride=2)
+    stock.load_state_dict(ours.state_dict())
+    assert isinstance(EmbeddingNet("disentangled", 5, 8).trunk[0], SpaceToDepthConv3d)
+    x = (torch.rand(4, 1, 32, 32, 32) > 0.8).float()
+    assert not ours._rearranges(x) and torch.equal(ours(x), stock(x))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert ours._rearranges(x)
+        fast, reference = ours(x), stock(x)
+    assert fast.dtype == reference.dtype == torch.bfloat16 and fast.shape == (4, 32, 14, 14, 14)
+    torch.testing.assert_close(fast.float(), stock(x), rtol=2e-2, atol=2e-2)
+    torch.testing.assert_close(fast.float(), reference.float(), rtol=2e-2, atol=2e-2)
+    fast.float().square().sum().backward()
+    assert ours.weight.grad is not None and ours.weight.grad.dtype == torch.float32
+    assert not SpaceToDepthConv3d(1, 32, kernel_size=5, stride=2, padding=1)._rearranges(x.bfloat16())
 
 
 def test_trunk_is_voxnet_sized() -> None:

@@ -14,6 +14,7 @@ network has no shape logits: shapes are told apart by the distance between shape
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from shapepose.config import EMBEDDING_KINDS
@@ -24,13 +25,61 @@ TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-po
 
 class ExactMaxPool3d(nn.MaxPool3d):
     """Max-pooling in the dtype of its input. CPU autocast runs ``max_pool3d`` in fp32, which
-    copies the bf16 maps to fp32 and the gradient back, about 7% of a bf16 training step
+    copies the bf16 maps to fp32 and the gradient back, about 8% of a bf16 training step
     (``python benchmarks/bench_voxel_rotation.py``), for the same values: a maximum, and the
     scatter of its gradient, are exact in any precision."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(x.device.type, enabled=False):
             return super().forward(x)
+
+
+def space_to_depth_conv3d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+                          stride: int) -> torch.Tensor:
+    """``conv3d(x, weight, bias, stride)`` (no padding) as a stride-1 convolution: each stride³
+    block of voxels becomes stride³ channels, and the kernel, zero-padded to a multiple of the
+    stride, a kernel over them. The same products, summed in another order. Every spatial size of
+    ``x`` must be a multiple of ``stride``."""
+    b, c, *size = x.shape
+    if any(n % stride for n in size):
+        raise ValueError(f"space-to-depth: input sizes {size} are not multiples of stride {stride}")
+    cells = [n // stride for n in size]
+    blocks = x.reshape(b, c, cells[0], stride, cells[1], stride, cells[2], stride)
+    blocks = blocks.permute(0, 1, 3, 5, 7, 2, 4, 6).reshape(b, c * stride ** 3, *cells)
+    kernel = weight.shape[2:]
+    taps = [-(-k // stride) for k in kernel]
+    padded = F.pad(weight, [p for k, t in zip(kernel[::-1], taps[::-1]) for p in (0, t * stride - k)])
+    out = weight.shape[0]
+    padded = padded.reshape(out, c, taps[0], stride, taps[1], stride, taps[2], stride)
+    padded = padded.permute(0, 1, 3, 5, 7, 2, 4, 6).reshape(out, c * stride ** 3, *taps)
+    return F.conv3d(blocks.contiguous(memory_format=torch.channels_last_3d), padded, bias)
+
+
+class SpaceToDepthConv3d(nn.Conv3d):
+    """A strided 3D convolution that runs, in bf16 on CPU, as :func:`space_to_depth_conv3d`.
+
+    Stage I's first layer (5³, stride 2, one input channel) is oneDNN's slowest case: one channel
+    gives its bf16 kernels nothing to vectorise over. As 8 channels and a 3³ kernel it costs 1.7x
+    the multiply-adds, yet a bf16 training step of the network runs about 1.4x as fast
+    (``python benchmarks/bench_voxel_rotation.py``: against the stock strided conv1). In fp32 the extra multiply-adds cost more
+    than they save, so fp32 (the target embeddings) keeps the stock kernel. Parameters and
+    ``state_dict`` are a plain ``nn.Conv3d``'s."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self._rearranges(x):
+            return super().forward(x)
+        return space_to_depth_conv3d(x.to(torch.bfloat16), self.weight, self.bias, self.stride[0])
+
+    def _rearranges(self, x: torch.Tensor) -> bool:
+        """Whether ``x`` takes the space-to-depth path: a CPU input computed in bf16 (its dtype or
+        autocast's), one stride on every axis dividing every size, no padding, dilation or
+        groups."""
+        s = self.stride[0]
+        bf16 = x.dtype == torch.bfloat16 or (torch.is_autocast_enabled("cpu")
+                                             and torch.get_autocast_dtype("cpu") == torch.bfloat16)
+        return (x.device.type == "cpu" and bf16 and s > 1 and set(self.stride) == {s}
+                and all(n % s == 0 for n in x.shape[2:]) and self.padding_mode == "zeros"
+                and set(self.padding) == {0} and set(self.dilation) == {1} and self.groups == 1)
 
 
 class EmbeddingNet(nn.Module):
@@ -52,7 +101,7 @@ class EmbeddingNet(nn.Module):
         self.embedding, self.n_shapes, self.n_bins, self.dim = embedding, n_shapes, n_bins, dim
         self.dropout, self.classifier, self.pose_hidden = bool(dropout), bool(classifier), int(pose_hidden)
         self.trunk = nn.Sequential(
-            nn.Conv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
+            SpaceToDepthConv3d(1, 32, kernel_size=5, stride=2), nn.LeakyReLU(0.1), nn.Dropout(0.2 * dropout),
             nn.Conv3d(32, 32, kernel_size=3), nn.LeakyReLU(0.1),
             ExactMaxPool3d(2), nn.Dropout(0.3 * dropout),
             nn.Flatten(), nn.Linear(TRUNK_FEATURES, dim),

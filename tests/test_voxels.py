@@ -213,3 +213,22 @@ def test_the_symmetry_checks_half_turns_are_the_rotators(name: str, R: np.ndarra
     assert half_turn_iou(volume[None], HALF_TURNS[name])[0] < 0.5  # random points: no symmetry
     symmetric = volume | np.flip(volume, axis=HALF_TURNS[name])
     assert half_turn_iou(symmetric[None], HALF_TURNS[name])[0] == 1.0
+
+
+def test_rotator_marks_the_voxel_of_every_rotated_point() -> None:
+    """Each rotated point lands in the voxel floor(R·x·D/2 + D/2) of its own volume (clamped to
+    the grid), and nothing else is marked; volumes above 256³ are refused (fp32 indices)."""
+    rng = np.random.default_rng(5)
+    D = 8
+    samples = [rng.uniform(-1.2, 1.2, (n, 3)) for n in (30, 55)]
+    R = random_rotations(3, rng)
+    ids = torch.tensor([1, 0, 1])
+    volumes = VolumeRotator(samples, resolution=D)(ids, torch.as_tensor(R, dtype=torch.float32))
+    assert volumes.shape == (3, 1, D, D, D) and volumes.dtype == torch.float32
+    for b, k in enumerate(ids.tolist()):
+        cells = np.clip(np.floor(samples[k] @ R[b].T * D / 2 + D / 2), 0, D - 1).astype(int)
+        expected = np.zeros((D, D, D))
+        expected[tuple(cells.T)] = 1.0
+        assert np.array_equal(volumes[b, 0].numpy(), expected)
+    with pytest.raises(ValueError, match="resolution 512"):
+        VolumeRotator(samples, resolution=512)

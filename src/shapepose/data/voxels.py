@@ -282,6 +282,9 @@ def read_binvox(path: str | Path) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ online rotation
 
+MAX_ROTATED_RESOLUTION = 256  # D³ ≤ 2^24: every voxel index of a volume is exact in fp32
+
+
 class VolumeRotator:
     """Occupancy volumes of models rotated by arbitrary rotations, computed on the fly.
 
@@ -294,6 +297,9 @@ class VolumeRotator:
                  device: str | torch.device = "cpu"):
         if len(samples) == 0 or any(len(s) == 0 for s in samples):
             raise DataError("rotation samples: expected a non-empty point set for every model")
+        if not 1 <= resolution <= MAX_ROTATED_RESOLUTION:
+            raise ValueError(f"rotation samples: resolution {resolution}; expected 1 to "
+                             f"{MAX_ROTATED_RESOLUTION} (voxel indices exact in fp32)")
         self.resolution = resolution
         self.device = torch.device(device)
         self.samples = [np.asarray(s, dtype=np.float32) for s in samples]
@@ -340,16 +346,15 @@ class VolumeRotator:
         models rotated by ``R`` (a point x of the model lands at R·x)."""
         D = self.resolution
         rot = R.to(self.device, torch.float32)
-        flat = []
+        # A voxel's index (x·D + y)·D + z in its volume as one product with its cell: a whole
+        # number below D³ (exact in fp32 up to D = 256), converted to integers once a model.
+        place = torch.tensor([[D * D, D, 1]], dtype=torch.float32, device=self.device)
+        out = torch.zeros(len(shape_ids), D ** 3, dtype=torch.float32, device=self.device)
         with torch.autocast(self.device.type, enabled=False):  # fp32 coordinates, always
             for b, shape_id in enumerate(shape_ids.tolist()):
                 cell = (rot[b] @ self.points[shape_id]).add_(0.5 * D).floor_().clamp_(0, D - 1)
-                ix, iy, iz = cell.long()
-                flat.append((ix * D + iy) * D + iz + b * D ** 3)
-        out = torch.zeros(len(flat) * D ** 3, dtype=torch.float32, device=self.device)
-        if flat:
-            out[torch.cat(flat)] = 1.0
-        return out.view(len(flat), 1, D, D, D)
+                out[b, (place @ cell).view(-1).long()] = 1.0
+        return out.view(len(shape_ids), 1, D, D, D)
 
 
 def iou(a: np.ndarray | torch.Tensor, b: np.ndarray | torch.Tensor) -> float:

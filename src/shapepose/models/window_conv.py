@@ -26,16 +26,20 @@ def window_weight_grad(grad: torch.Tensor, x: torch.Tensor, kernel: int, stride:
                        padding: int) -> torch.Tensor:
     """dL/dW (out, in, kernel, kernel) of ``conv2d(x, W, stride, padding)`` given dL/dy ``grad``:
     the sum over images and output positions of the gradient times the input window under each
-    kernel tap, as one (out x positions) @ (positions x in*taps) product."""
+    kernel tap, as one (out x positions) @ (positions x taps*in) product.
+
+    The windows are one strided view of the padded channels-last input, copied once; the product
+    comes out in (out, kernel, kernel, in) order, which is the channels-last layout of the weight,
+    so a channels-last parameter takes it without another copy."""
     b, out_ch, ho, wo = grad.shape
     in_ch = x.shape[1]
-    padded = F.pad(x, (padding,) * 4).permute(0, 2, 3, 1)  # (B, H, W, C): free in channels-last
-    span_h, span_w = stride * (ho - 1) + 1, stride * (wo - 1) + 1
-    taps = [padded[:, i:i + span_h:stride, j:j + span_w:stride, :]
-            for i in range(kernel) for j in range(kernel)]
-    windows = torch.stack(taps, dim=-1).reshape(b * ho * wo, in_ch * kernel * kernel)
-    return (grad.permute(0, 2, 3, 1).reshape(b * ho * wo, out_ch).t() @ windows).view(
-        out_ch, in_ch, kernel, kernel)
+    padded = F.pad(x, (padding,) * 4).permute(0, 2, 3, 1).contiguous()  # (B, H, W, C)
+    sb, sh, sw, sc = padded.stride()
+    windows = padded.as_strided((b, ho, wo, kernel, kernel, in_ch),
+                                (sb, sh * stride, sw * stride, sh, sw, sc))
+    products = grad.permute(0, 2, 3, 1).reshape(b * ho * wo, out_ch).t() @ windows.reshape(
+        b * ho * wo, kernel * kernel * in_ch)
+    return products.view(out_ch, kernel, kernel, in_ch).permute(0, 3, 1, 2)
 
 
 class _WindowGradConv(torch.autograd.Function):

@@ -68,14 +68,16 @@ def cut_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
     cx = (boxes[:, 0] - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
     cy = (boxes[:, 1] - (cache_boxes[:, 1] - cache_boxes[:, 2] / 2)) * scale
     side = boxes[:, 2] * scale
-    # The affine map from output to cache coordinates, both normalised to [-1, 1] at pixel edges
-    # (align_corners=False): output pixel j samples cache pixel x0 + (j + 0.5) * side / size.
-    theta = np.zeros((len(boxes), 2, 3))
-    theta[:, 0, 0] = theta[:, 1, 1] = side / s_cache
-    theta[:, 0, 2] = 2 * cx / s_cache - 1
-    theta[:, 1, 2] = 2 * cy / s_cache - 1
-    theta_t = torch.from_numpy(theta).float().to(cache.device)
-    grid = F.affine_grid(theta_t, [len(boxes), 3, size, size], align_corners=False)
+    # The map from output to cache coordinates, both normalised to [-1, 1] at pixel edges
+    # (align_corners=False): output pixel j samples cache pixel x0 + (j + 0.5) * side / size. It is
+    # a scale and a shift per axis, so the sampling grid is an outer sum of two rows per image
+    # (``F.affine_grid``'s grid without its batched matrix product, a fifth of a batch's cost).
+    centres = (2 * np.arange(size) + 1) / size - 1
+    grid_x = (side / s_cache)[:, None] * centres + (2 * cx / s_cache - 1)[:, None]
+    grid_y = (side / s_cache)[:, None] * centres + (2 * cy / s_cache - 1)[:, None]
+    grid_x, grid_y = (torch.from_numpy(g).float().to(cache.device) for g in (grid_x, grid_y))
+    grid = torch.stack((grid_x[:, None, :].expand(-1, size, -1),
+                        grid_y[:, :, None].expand(-1, -1, size)), dim=-1)
     images = cache.permute(0, 3, 1, 2).float().div_(255.0)
     return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 

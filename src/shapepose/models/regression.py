@@ -64,8 +64,8 @@ def _stride4_stem(net: resnet.ResNet) -> None:
     stride 4 (He et al.'s initialisation): the first stage sees the same 1/4-size maps.
 
     At 64 px the stock stem's BatchNorm, ReLU and max-pool run on 32x32 maps of 64 channels:
-    memory-bound element-wise work that is about a third of a ResNet-10s training step on this
-    CPU (benchmarks/bench_backbones.py)."""
+    memory-bound element-wise work. Without it a bf16 training step of ResNet-10s runs about 1.3x
+    as fast on this CPU (``python benchmarks/bench_backbones.py``: resnet10s4 against resnet10s)."""
     net.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=4, padding=3, bias=False)
     nn.init.kaiming_normal_(net.conv1.weight, mode="fan_out", nonlinearity="relu")
     net.maxpool = nn.Identity()

@@ -25,7 +25,7 @@ TRUNK_FEATURES = 32 * 6 * 6 * 6  # after conv5/2 (14³), conv3 (12³) and max-po
 
 class ExactMaxPool3d(nn.MaxPool3d):
     """Max-pooling in the dtype of its input. CPU autocast runs ``max_pool3d`` in fp32, which
-    copies the bf16 maps to fp32 and the gradient back, about 8% of a bf16 training step
+    copies the bf16 maps to fp32 and the gradient back, 5 to 8% of a bf16 training step
     (``python benchmarks/bench_voxel_rotation.py``), for the same values: a maximum, and the
     scatter of its gradient, are exact in any precision."""
 

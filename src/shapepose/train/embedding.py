@@ -58,7 +58,9 @@ STAGE = "train_embedding"
 _EVAL_STREAM = 7919  # the evaluation set's random stream, apart from the training epochs'
 DATABASE_STREAM = 104729  # the shape database's rotations
 # The network's and its volumes' memory layout: oneDNN's 3D convolutions run channels-last about
-# 1.16x faster in training and 1.25x in the forward pass on CPU (benchmarks/bench_voxel_rotation.py).
+# 1.16x faster in fp32 training and 1.18x in the fp32 forward pass of embed_targets on CPU; bf16
+# training, with the space-to-depth first layer, runs as fast in either layout
+# (python benchmarks/bench_voxel_rotation.py).
 LAYOUT = torch.channels_last_3d
 
 

@@ -4,7 +4,8 @@ with the implementation it replaced, on this machine.
 1. Crop resampling of a 64-image batch from 80 px cached crops to 64 px: torchvision's `roi_align`
    with 2x2 samples per output pixel (the earlier `cut_crops`) against `grid_sample` with one
    bilinear sample (`shapepose.data.augment.cut_crops`), and the mean absolute difference of the two
-   on smooth (low-pass) images.
+   on smooth (low-pass) images. Then ``cut_crops``' sampling grid (an outer sum of two rows per
+   image) against the ``F.affine_grid`` it replaced, with the same ``grid_sample`` after it.
 2. Blur of the ~20% of a batch chosen for it: torchvision's `gaussian_blur` image by image against
    one grouped convolution (`shapepose.data.augment.blur`; the same values).
 3. Selecting a batch's rows for the box jitter and the translation target: `iloc` on the whole
@@ -56,6 +57,23 @@ def roi_align_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndar
                      sampling_ratio=2, aligned=True)
 
 
+def affine_grid_crops(cache: torch.Tensor, cache_boxes: np.ndarray, boxes: np.ndarray,
+                      size: int) -> torch.Tensor:
+    """The earlier ``cut_crops`` grid: ``F.affine_grid`` of each image's scale and shift."""
+    s_cache = cache.shape[1]
+    scale = s_cache / cache_boxes[:, 2]
+    cx = (boxes[:, 0] - (cache_boxes[:, 0] - cache_boxes[:, 2] / 2)) * scale
+    cy = (boxes[:, 1] - (cache_boxes[:, 1] - cache_boxes[:, 2] / 2)) * scale
+    theta = np.zeros((len(boxes), 2, 3))
+    theta[:, 0, 0] = theta[:, 1, 1] = boxes[:, 2] * scale / s_cache
+    theta[:, 0, 2] = 2 * cx / s_cache - 1
+    theta[:, 1, 2] = 2 * cy / s_cache - 1
+    grid = F.affine_grid(torch.from_numpy(theta).float(), [len(boxes), 3, size, size],
+                         align_corners=False)
+    images = cache.permute(0, 3, 1, 2).float().div_(255.0)
+    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
 def blur_per_image(images: torch.Tensor, sigmas: np.ndarray) -> torch.Tensor:
     """The earlier ``blur``: torchvision's ``gaussian_blur`` on each chosen image."""
     out = images.clone()
@@ -85,6 +103,12 @@ def main() -> None:
     print(f"crop resampling ({n} images, {cache_px} -> {size} px): roi_align 2x2 {before:.1f} ms, "
           f"grid_sample {after:.1f} ms (x{before / after:.1f}); mean |difference| {diff:.4f} "
           "of the [0, 1] range")
+    grid_before = ms_per_call(lambda: affine_grid_crops(cache, cache_boxes, boxes, size))
+    grid_after = ms_per_call(lambda: cut_crops(cache, cache_boxes, boxes, size))
+    grid_diff = float((affine_grid_crops(cache, cache_boxes, boxes, size)
+                       - cut_crops(cache, cache_boxes, boxes, size)).abs().max())
+    print(f"  the same resampling with F.affine_grid's grid {grid_before:.2f} ms, with the outer sum's "
+          f"{grid_after:.2f} ms (x{grid_before / grid_after:.2f}); max |difference| {grid_diff:.1e}")
 
     images = cut_crops(cache, cache_boxes, boxes, size)
     sigmas = np.where(rng.random(n) < 0.2, rng.uniform(0.5, 1.5, n), 0.0)

@@ -104,11 +104,10 @@ def main() -> None:
           f"grid_sample {after:.1f} ms (x{before / after:.1f}); mean |difference| {diff:.4f} "
           "of the [0, 1] range")
     grid_before = ms_per_call(lambda: affine_grid_crops(cache, cache_boxes, boxes, size))
-    grid_after = ms_per_call(lambda: cut_crops(cache, cache_boxes, boxes, size))
     grid_diff = float((affine_grid_crops(cache, cache_boxes, boxes, size)
                        - cut_crops(cache, cache_boxes, boxes, size)).abs().max())
     print(f"  the same resampling with F.affine_grid's grid {grid_before:.2f} ms, with the outer sum's "
-          f"{grid_after:.2f} ms (x{grid_before / grid_after:.2f}); max |difference| {grid_diff:.1e}")
+          f"{after:.2f} ms (x{grid_before / after:.2f}); max |difference| {grid_diff:.1e}")
 
     images = cut_crops(cache, cache_boxes, boxes, size)
     sigmas = np.where(rng.random(n) < 0.2, rng.uniform(0.5, 1.5, n), 0.0)

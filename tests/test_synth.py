@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import io
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -329,3 +332,49 @@ def test_cad_files_beyond_99_are_read_in_numeric_order(tmp_path: Path) -> None:
         (tmp_path / f"{i:02d}.off").write_text("")
     names = [p.name for p in numbered_off_files(tmp_path)]
     assert names[98:] == ["99.off", "100.off", "101.off"] and len(names) == 101
+
+
+_DIGEST_SCRIPT = """
+import hashlib, sys
+from pathlib import Path
+import numpy as np
+from shapepose.config import SynthConfig
+from shapepose.data.instances import ROTATION_COLUMNS
+from shapepose.data.pascal3d import load_instances
+from shapepose.synth.generate import generate_dataset
+out = Path(sys.argv[1])
+cfg = SynthConfig(train_images=6, test_images=4, width=96, height=72, max_objects=3, cad_scale=1,
+                  models_per_category=None, train_look="randomized", shifted_images=0)
+generate_dataset(cfg, ["car", "chair", "aeroplane"], 0, out, workers=1)
+h = hashlib.sha256()
+for path in sorted(p for p in out.rglob("*") if p.is_file()):
+    h.update(str(path.relative_to(out)).encode()); h.update(path.read_bytes())
+table = load_instances(out, ["car", "chair", "aeroplane"])
+h.update(np.ascontiguousarray(table[ROTATION_COLUMNS].to_numpy(np.float64)).tobytes())
+print(h.hexdigest())
+"""
+
+
+def _has_avx2() -> bool:
+    try:
+        return " avx2 " in Path("/proc/cpuinfo").read_text() + " "
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not _has_avx2(), reason="needs an x86-64 CPU with AVX2 (OpenBLAS's Haswell kernels)")
+def test_what_synthesize_and_prepare_write_does_not_depend_on_the_blas_kernel(tmp_path: Path) -> None:
+    """OpenBLAS picks its kernels by CPU (SkylakeX on an AVX512 Intel, Haswell on an AMD Zen 3 or
+    an Intel laptop), and they round a matrix product differently: the annotations and the instance
+    table must not depend on them. This CPU's own kernels against the Haswell ones stand in for two
+    machines (on a CPU whose own are Haswell's, the two runs are the same and show nothing)."""
+    digests = set()
+    for core in (None, "Haswell"):
+        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+        if core:
+            env["OPENBLAS_CORETYPE"] = core
+        run = subprocess.run([sys.executable, "-c", _DIGEST_SCRIPT, str(tmp_path / (core or "own"))],
+                             env=env, capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr[-3000:]
+        digests.add(run.stdout.strip().splitlines()[-1])
+    assert len(digests) == 1

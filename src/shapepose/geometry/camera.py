@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shapepose.geometry.rotations import euler_to_matrix, rot_x, rot_z
+from shapepose.geometry.rotations import euler_to_matrix, matmul, rot_x, rot_z
 
 CV_FROM_PASCAL = np.diag([1.0, -1.0, -1.0])
 
@@ -21,15 +21,16 @@ def intrinsics(focal: float, viewport: float, px: float, py: float) -> np.ndarra
 
 def extrinsics_cv(R: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV-style (R_cv, t_cv) from the PASCAL3D+ rotation: R_cv = diag(1,-1,-1) R, t = (0,0,d)."""
-    return CV_FROM_PASCAL @ np.asarray(R, np.float64), np.array([0.0, 0.0, float(distance)])
+    return matmul(CV_FROM_PASCAL, R), np.array([0.0, 0.0, float(distance)])
 
 
 def project_cv(X: np.ndarray, R: np.ndarray, distance: float, focal: float, viewport: float,
                px: float, py: float) -> np.ndarray:
-    """Project ``Nx3`` CAD points to ``Nx2`` pixels with K (R_cv X + t_cv)."""
+    """Project ``Nx3`` CAD points to ``Nx2`` pixels with K (R_cv X + t_cv) (the same bits on every
+    CPU: :func:`~shapepose.geometry.rotations.matmul`)."""
     R_cv, t_cv = extrinsics_cv(R, distance)
-    cam = np.asarray(X, np.float64) @ R_cv.T + t_cv
-    uvw = cam @ intrinsics(focal, viewport, px, py).T
+    cam = matmul(X, R_cv.T) + t_cv
+    uvw = matmul(cam, intrinsics(focal, viewport, px, py).T)
     return uvw[:, :2] / uvw[:, 2:3]
 
 

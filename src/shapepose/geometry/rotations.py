@@ -21,6 +21,20 @@ if TYPE_CHECKING:
     import torch
 
 
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` in float64 (``...xNxK`` by ``...xKxM``), summed over K in a fixed order with one
+    rounding per multiply and per add, so that it gives the same bits on every CPU. NumPy's ``@``
+    calls BLAS, whose kernel (OpenBLAS picks one per CPU: SkylakeX, Haswell, Zen...) orders and
+    fuses the products its own way: the annotations ``synthesize`` writes and the rotations
+    ``prepare`` tabulates then differed in their last bits between an Intel and an AMD host.
+    For the small products of the camera and the viewpoint (K = 3), not for bulk work."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    out = a[..., :, :1] * b[..., :1, :]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k:k + 1] * b[..., k:k + 1, :]
+    return out
+
+
 def rot_z(phi: np.ndarray | float) -> np.ndarray:
     """Active rotation about z by ``phi`` radians, shape ``...x3x3``."""
     phi = np.asarray(phi, dtype=np.float64)
@@ -41,7 +55,7 @@ def euler_to_matrix(azimuth: np.ndarray | float, elevation: np.ndarray | float,
                     theta: np.ndarray | float) -> np.ndarray:
     """PASCAL3D+ viewpoint (degrees) to the rotation CAD -> camera, shape ``...x3x3``."""
     a, e, t = (np.deg2rad(np.asarray(v, dtype=np.float64)) for v in (azimuth, elevation, theta))
-    return rot_z(t) @ rot_x(e - np.pi / 2) @ rot_z(-a)
+    return matmul(matmul(rot_z(t), rot_x(e - np.pi / 2)), rot_z(-a))
 
 
 def matrix_to_euler(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

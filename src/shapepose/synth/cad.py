@@ -17,6 +17,7 @@ spread evenly over the range instead of clumping; the first PASCAL3D+-count mode
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -24,6 +25,7 @@ import numpy as np
 import trimesh
 
 from shapepose.categories import CAD_COUNTS, CATEGORIES
+from shapepose.geometry.rotations import matmul
 
 KEYPOINT_NAMES: dict[str, tuple[str, ...]] = {
     "aeroplane": ("left_elevator", "left_wing", "noselanding", "right_elevator", "right_wing",
@@ -114,6 +116,19 @@ class CadModel:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
+def _z_onto(v: np.ndarray) -> np.ndarray:
+    """The rotation taking +z onto the unit vector ``v`` about the axis z x v (Rodrigues, in plain
+    float arithmetic: the same bits on every CPU, unlike trimesh's SVD-based alignment)."""
+    x, y, z = (float(c) for c in v)
+    s2 = x * x + y * y
+    if s2 < 1e-24:
+        return np.eye(3) if z > 0 else np.diag([1.0, -1.0, -1.0])
+    f = (1.0 - z) / s2
+    return np.array([[1.0 - f * x * x, -f * x * y, x],
+                     [-f * x * y, 1.0 - f * y * y, y],
+                     [-x, -y, 1.0 - f * s2]])
+
+
 class _Parts:
     """Accumulates primitives and keypoints of a model in its raw frame."""
 
@@ -121,16 +136,25 @@ class _Parts:
         self.parts: list[Part] = []
         self.keypoints: dict[str, np.ndarray] = {}
 
-    def add(self, name: str, mesh: trimesh.Trimesh) -> None:
-        self.parts.append(Part(name, np.asarray(mesh.vertices, np.float64),
-                               np.asarray(mesh.faces, np.int64)))
+    def add(self, name: str, mesh: trimesh.Trimesh, transform: np.ndarray | None = None) -> None:
+        """Add ``mesh``, moved by the 4x4 ``transform`` here rather than by trimesh: its
+        ``apply_transform`` is a BLAS product, whose rounding differs between CPUs."""
+        vertices = np.asarray(mesh.vertices, np.float64)
+        if transform is not None:
+            vertices = matmul(vertices, transform[:3, :3].T) + transform[:3, 3]
+        self.parts.append(Part(name, vertices, np.asarray(mesh.faces, np.int64)))
 
     def box(self, name: str, center, size) -> None:
         self.add(name, trimesh.creation.box(extents=size,
                                             transform=trimesh.transformations.translation_matrix(center)))
 
     def cyl(self, name: str, p0, p1, radius: float, sections: int = 10) -> None:
-        self.add(name, trimesh.creation.cylinder(radius, segment=[p0, p1], sections=sections))
+        p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+        height = math.hypot(*(p1 - p0))
+        transform = np.eye(4)
+        transform[:3, :3] = _z_onto((p1 - p0) / height)
+        transform[:3, 3] = (p0 + p1) / 2
+        self.add(name, trimesh.creation.cylinder(radius, height, sections=sections), transform)
 
     def hull(self, name: str, points) -> None:
         self.add(name, trimesh.convex.convex_hull(np.asarray(points, np.float64)))
@@ -151,7 +175,7 @@ class _Parts:
         transform = trimesh.transformations.rotation_matrix(turn, [0, 0, 1])
         transform[:3, 3] = center
         self.add(name, trimesh.creation.revolve(np.asarray(profile_rz, np.float64), angle=angle,
-                                                sections=sections, transform=transform))
+                                                sections=sections), transform)
 
     def wheel(self, name: str, center, radius: float, width: float, sections: int = 14) -> None:
         c = np.asarray(center, np.float64)
@@ -163,7 +187,7 @@ class _Parts:
         transform = trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
         transform[:3, 3] = center
         self.add("tyre", trimesh.creation.torus(radius - tube, tube, major_sections=20,
-                                                minor_sections=6, transform=transform))
+                                                minor_sections=6), transform)
         c = np.asarray(center, np.float64)
         self.cyl("metal", c - [tube * 1.5, 0, 0], c + [tube * 1.5, 0, 0], tube * 1.2, 8)
         for angle in np.linspace(0, np.pi, 3, endpoint=False):
@@ -186,11 +210,10 @@ def _aeroplane(b: _Parts, rng: np.random.Generator, kind: str) -> None:
             (radius * 0.3, length), (0, length)]
     # revolve about z, then lay the axis along -y (nose at -y)
     fus = trimesh.creation.revolve(np.array(prof, np.float64), sections=14)
-    fus.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
-    fus.apply_translation([0, -length / 2, 0])
-    fus.vertices[:, 1] *= -1
-    fus.faces = fus.faces[:, ::-1]
-    b.add("body", fus)
+    lay = trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0])
+    lay[:3, 3] = (0, -length / 2, 0)
+    lay[1] *= -1                                    # then mirror y: the nose at -y
+    b.add("body", trimesh.Trimesh(fus.vertices, fus.faces[:, ::-1], process=False), lay)
     span = {"airliner": 1.0, "fighter": 0.55, "glider": 1.6, "propeller": 0.9}[kind] * _u(rng, 0.85, 1.1)
     root = {"airliner": 0.22, "fighter": 0.45, "glider": 0.08, "propeller": 0.16}[kind] * _u(rng, 0.85, 1.15)
     tip = root * {"airliner": 0.3, "fighter": 0.05, "glider": 0.5, "propeller": 0.7}[kind]
@@ -365,10 +388,10 @@ def _bottle(b: _Parts, rng: np.random.Generator, kind: str) -> None:
               turn=-np.pi / 2 - span / 2)
     if kind == "jug":
         loop = shoulder * 0.28
-        transform = trimesh.transformations.translation_matrix((r + loop * 0.6, 0, shoulder * 0.65)) @ \
-            trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
-        b.add("label", trimesh.creation.torus(loop, r * 0.12, major_sections=14, minor_sections=6,
-                                              transform=transform))
+        transform = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+        transform[:3, 3] = (r + loop * 0.6, 0, shoulder * 0.65)
+        b.add("label", trimesh.creation.torus(loop, r * 0.12, major_sections=14, minor_sections=6),
+              transform)
     mid = (label_lo + label_hi) / 2
     b.kp("mouth", (0, 0, h))
     b.kp("body", (0, -r, mid))
@@ -814,7 +837,8 @@ def build_model(category: str, index: int) -> CadModel:
         parts.keypoints = {k: _deform(v[None], *box, *deformation)[0] for k, v in parts.keypoints.items()}
     points = np.concatenate([p.vertices for p in parts.parts])
     lo, hi = points.min(axis=0), points.max(axis=0)
-    centre, scale = (lo + hi) / 2, 1.0 / np.linalg.norm(hi - lo)
+    # math.hypot, not np.linalg.norm: that is a BLAS dot, whose rounding differs between CPUs
+    centre, scale = (lo + hi) / 2, 1.0 / math.hypot(*(hi - lo))
     normalised = [Part(p.name, (p.vertices - centre) * scale, p.faces) for p in parts.parts]
     keypoints = {k: (v - centre) * scale for k, v in parts.keypoints.items()}
     ordered = {k: keypoints[k] for k in KEYPOINT_NAMES[category] if k in keypoints}

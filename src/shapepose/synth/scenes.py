@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from shapepose.geometry.camera import project_cv
-from shapepose.geometry.rotations import euler_to_matrix
+from shapepose.geometry.camera import extrinsics_cv, project_cv
+from shapepose.geometry.rotations import euler_to_matrix, matmul
 from shapepose.synth.backgrounds import Surfaces, background, fill_mask, mask_box
 from shapepose.synth.cad import CadModel
 from shapepose.synth.looks import Look, paint, paint_scheme, sample_light
@@ -264,7 +264,7 @@ def _keypoints(obj: PlacedObject, index: int, result: RenderResult, occluder: np
     points = np.stack([obj.keypoints[n] for n in names])
     vp = obj.viewpoint
     uv = project_cv(points, obj.item.rotation, vp.distance, vp.focal, vp.viewport, vp.px, vp.py)
-    depth = (points @ (np.diag([1.0, -1.0, -1.0]) @ obj.item.rotation).T)[:, 2] + vp.distance
+    depth = matmul(points, extrinsics_cv(obj.item.rotation, vp.distance)[0].T)[:, 2] + vp.distance
     out = {}
     for name, (u, v), z in zip(names, uv, depth):
         iu, iv = int(round(u)), int(round(v))

@@ -94,7 +94,7 @@ regressor:
   batch_size: 64
 retrieval:
   index: auto
-  metric: mahalanobis
+  metric: l2
 report:
   qualitative_variant: full-b32
 data:

@@ -88,7 +88,9 @@ regressor:
 # Shape retrieval in `evaluate`: exact (brute force, torch) | flat (faiss, exact) | ivf | hnsw
 # (faiss, approximate) | auto (exact up to shapepose.retrieval_index.AUTO_EXACT_MAX models, hnsw above).
 # metric: l2 (the paper: the nearest database embedding) | mahalanobis (the same search under the
-# covariance of the regression's residuals on the training images, fitted by train_regressor).
+# covariance of the regression's residuals on the training images, fitted by train_regressor; a
+# closed database only). The metric chosen is the headline Top-1; evaluate reports every search the
+# model serves beside it (metrics/eval/<variant>.json: retrieval.by_embedding_l2, _mahalanobis).
 retrieval:
   index: auto
   metric: l2

@@ -84,7 +84,8 @@ def main() -> None:
         if metric == cfg.retrieval.metric:
             test = json.loads((Path("metrics/eval") / f"{variant}.json").read_text())
         else:
-            test = evaluate_variant(trained, data, categories, cfg.regressor.batch_size, dtype, device)[1]
+            test = evaluate_variant(trained, data, categories, cfg.regressor.batch_size, dtype, device,
+                                   metric)[1]
         print(f"| {variant} | {row[0]} | {row[1]} | {_figures(test)} |")
 
 

@@ -28,7 +28,7 @@ from shapepose.config import Config, load_params
 from shapepose.data.prepared import Prepared, load_prepared
 from shapepose.data.targets import read_targets, write_targets
 from shapepose.distributed import data_parallel
-from shapepose.evaluation.inference import load_regressor
+from shapepose.evaluation.inference import load_regressor, other_searches
 from shapepose.evaluation.protocol import evaluate_variant
 from shapepose.runtime import resolve_dtype, select_device
 from shapepose.train.regressor import train_regressor
@@ -68,11 +68,12 @@ def retrain(cfg: Config, variant: str, root: Path, linked: tuple[str, ...]) -> d
 
 def evaluate_on_test(model_dir: Path, cfg: Config, data: Prepared, metric: str) -> dict:
     """The ``evaluate`` stage's metrics of the model in ``model_dir`` on the default test set of
-    ``data``, retrieving under ``metric``."""
+    ``data``, retrieving under ``metric`` (and, as the stage does, under the others it serves)."""
     device = select_device()
     trained = load_regressor(model_dir, device, cfg.retrieval.index, metric)
     return evaluate_variant(trained, data, list(cfg.data.categories), cfg.regressor.batch_size,
-                            resolve_dtype(cfg.device.precision, device), device)[1]
+                            resolve_dtype(cfg.device.precision, device), device, metric,
+                            other_searches(trained, model_dir, metric, device))[1]
 
 
 def main() -> None:

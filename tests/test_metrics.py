@@ -59,8 +59,19 @@ def test_without_a_classifier_there_is_no_classifier_retrieval() -> None:
     df = _table()
     df["pred_shape_id_classifier"] = -1
     m = evaluate_predictions(df, ["bus", "car"])
-    assert "by_classifier" not in m["retrieval"] and "by_embedding" in m["retrieval"]
+    assert "by_classifier" not in m["retrieval"] and "by_embedding_l2" in m["retrieval"]
     assert m["retrieval"]["mean"]["top1"] == pytest.approx(0.5)
+
+
+def test_each_search_of_the_embedding_has_its_own_key() -> None:
+    df = _table()
+    df["pred_shape_id_embedding_l2"] = df["shape_id"]   # a search that is right throughout
+    m = evaluate_predictions(df, ["bus", "car"], metric="mahalanobis")
+    assert m["retrieval"]["by_embedding_l2"]["pooled"]["top1"] == pytest.approx(1.0)
+    default = subset_masks(df)["default"]
+    primary = float((df["pred_shape_id_embedding"] == df["shape_id"])[default].mean())
+    assert primary < 1.0
+    assert m["retrieval"]["by_embedding_mahalanobis"]["pooled"]["top1"] == pytest.approx(primary)
 
 
 def test_subsets() -> None:

@@ -73,6 +73,14 @@ def test_smoke_pipeline_produces_every_product(smoke: Path) -> None:
         assert (model_dir / "retrieval_metric.npz").is_file() == (row["embedding"] != "none")
         if row["embedding"] != "none":   # fitted on every training object, validated both ways
             assert fitted["fitted_on"] > 0 and set(fitted["val_top1"]) == {"l2", "mahalanobis"}
+            # the headline is the paper's L2 search; the metric's and the classifier's beside it
+            assert metrics["retrieval"]["method"] == "embedding"
+            for key in ("by_embedding_l2", "by_embedding_mahalanobis", "by_classifier"):
+                assert 0.0 <= metrics["retrieval"][key]["mean"]["top1"] <= 1.0, (variant, key)
+            assert (metrics["retrieval"]["mean"]["top1"]
+                    == metrics["retrieval"]["by_embedding_l2"]["mean"]["top1"])
+        else:
+            assert metrics["retrieval"]["method"] == "classifier"
     for embedding in params["embedding"]["kinds"]:
         assert (tmp_path / "metrics/embedding" / f"{embedding}.json").is_file()
     for table in ("pose_comparison", "retrieval_comparison", "pose_ablation", "error_analysis"):

@@ -42,7 +42,7 @@ def eval_metrics(variant: str, row: Variant, offset: float, dataset: str = "synt
                  "mean": {"top1": 0.5}, "pooled": {"top1": 0.51}, "per_category": per_ret,
                  "by_classifier": {"mean": {"top1": 0.45}, "pooled": {"top1": 0.46}}}
     if row.embedding != "none":
-        retrieval["by_embedding"] = {"mean": {"top1": 0.55}, "pooled": {"top1": 0.56}}
+        retrieval["by_embedding_l2"] = {"mean": {"top1": 0.55}, "pooled": {"top1": 0.56}}
     return {"variant": variant, "embedding": row.embedding, "bins": row.bins, "dataset": dataset,
             "n": {"test": 200, "default": 120},
             "pose": {"mean": {"med_err_deg": 12.0, "acc_pi6": 0.8},
@@ -100,9 +100,10 @@ def test_paper_values_fed_as_our_metrics_print_the_papers_means(tmp_path):
     assert [r["Method"] for r in published_rows] == ["Grabner et al.", "StarMap", "Ours"] * 2
     retrieval = csv_rows(to_csv(tables["retrieval_comparison"]))
     full = next(r for r in retrieval if r["Variant"] == "full-b32")
-    assert full["Mean"] == "0.592" and full["Mean (embedding)"] == "0.550"
+    assert full["Mean"] == "0.592" and full["Mean (embedding, L2)"] == "0.550"
+    assert full["Mean (embedding, Mahalanobis)"] == "" and full["Mean (classifier)"] == "0.450"
     noemb = next(r for r in retrieval if r["Variant"] == "noemb-b8")
-    assert noemb["Retrieved by"] == "classifier" and noemb["Mean (embedding)"] == ""
+    assert noemb["Retrieved by"] == "classifier" and noemb["Mean (embedding, L2)"] == ""
     ablation = csv_rows(to_csv(tables["pose_ablation"]))
     assert [r["Variant"] for r in ablation if r["Dataset"] == "SynthPascal"] == list(VARIANTS)
     full_ab = next(r for r in ablation if r["Variant"] == "full-b32")
@@ -284,7 +285,8 @@ def test_objectnet3d_per_category_tables_are_transposed(tmp_path):
     assert next(r for r in pose if r["Category"] == "coffee_maker")["full-b32"] == "34.0"
     retrieval = csv_rows(to_csv(tables["retrieval_comparison"]))
     assert [r["Category"] for r in retrieval][:2] == ["Retrieved by", "aero"]
-    assert len(retrieval) == 1 + 99 + 4 and retrieval[0]["full-b32"] == "embedding"
+    # the categories, then Mean, Pooled and the three searches' means
+    assert len(retrieval) == 1 + 99 + 5 and retrieval[0]["full-b32"] == "embedding"
     assert "coffee\\_maker" in to_latex(tables["pose_comparison"])
     ablation = csv_rows(to_csv(tables["pose_ablation"]))
     assert {r["Dataset"] for r in ablation} == {"PASCAL3D+", "ObjectNet3D"}

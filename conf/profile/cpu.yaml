@@ -13,4 +13,3 @@ embedding: {epochs: 30, samples_per_epoch: 5000, batch_size: 64, eval_samples: 2
 pretrain: {epochs: 8, batch_size: 64, lr: 2.0e-3, schedule: onecycle, weight_decay: 0.05}
 regressor: {backbone: resnet10s4, image_size: 64, epochs: 3, batch_size: 64, lr: 2.0e-3, schedule: onecycle,
             weight_decay: 0.05, loss_weights: {embed: 5.0}}
-retrieval: {metric: mahalanobis}

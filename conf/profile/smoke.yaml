@@ -15,4 +15,3 @@ embedding: {epochs: 1, samples_per_epoch: 256, batch_size: 64, eval_samples: 256
 pretrain: {epochs: 1, batch_size: 32, lr: 2.0e-3, schedule: onecycle, weight_decay: 0.05}
 regressor: {backbone: resnet10s4, image_size: 32, epochs: 1, batch_size: 32, lr: 2.0e-3, schedule: onecycle,
             weight_decay: 0.05, loss_weights: {embed: 10.0}}
-retrieval: {metric: mahalanobis}

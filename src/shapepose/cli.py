@@ -30,7 +30,7 @@ from shapepose.evaluation.inference import TrainedRegressor, load_regressor
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_euler
 from shapepose.retrieval_index import INDEX_KINDS
-from shapepose.retrieval_metric import FILE as METRIC_FILE, METRICS
+from shapepose.retrieval_metric import METRICS
 from shapepose.runtime import autocast, resolve_dtype, select_device
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
@@ -203,10 +203,7 @@ def cmd_predict(args: argparse.Namespace) -> None:
         raise UsageError(f"--model {model_dir}: no such model directory")
     device = select_device()
     try:
-        metric = args.metric
-        if metric == "auto":
-            metric = "mahalanobis" if (model_dir / METRIC_FILE).is_file() else "l2"
-        trained = load_regressor(model_dir, device, args.index, metric)
+        trained = load_regressor(model_dir, device, args.index, args.metric)
         n_shapes, fingerprint = cad_index(args.cad)
     except (FileNotFoundError, DataError) as exc:
         raise UsageError(str(exc)) from None
@@ -238,10 +235,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--index", default="auto", choices=INDEX_KINDS,
                    help="how the shape database is searched (shapepose.retrieval_index; default auto: "
                         "exact search for small databases)")
-    p.add_argument("--metric", default="auto", choices=("auto", *METRICS),
+    p.add_argument("--metric", default="l2", choices=METRICS,
                    help="the distance of retrieval by the embedding (shapepose.retrieval_metric; "
-                        "default auto: mahalanobis where the model directory holds its fitted "
-                        "metric, else l2)")
+                        "default l2, the paper's; mahalanobis needs the metric train_regressor "
+                        "fitted in the model directory, and retrieves only models it was fitted on)")
     p.add_argument("--no-outputs", action="store_true", help="print JSON only")
     p.set_defaults(func=cmd_predict)
     return parser

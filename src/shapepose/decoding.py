@@ -41,8 +41,8 @@ class Decoder:
                 database = self.whitening.database(database)
             self.shape_index = build_index(database, self.index)
 
-    def under(self, whitening: ResidualWhitening) -> "Decoder":
-        """The same codecs, database and index kind, searched under ``whitening``."""
+    def under(self, whitening: ResidualWhitening | None) -> "Decoder":
+        """The same codecs, database and index kind, searched under ``whitening`` (None: L2)."""
         return Decoder(self.rotation, self.translation, self.shape_db, self.retrieval_slice,
                        self.index, whitening)
 

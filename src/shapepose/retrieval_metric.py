@@ -10,11 +10,12 @@ serves either metric. The covariance is singular: the predictions span the head'
 the database its own few directions, so directions whose residual variance is below ``RTOL`` times
 the largest are left out (the pseudo-inverse); over them every training object's residual is the same.
 
-Why (issue 11): the regression's residuals are far from isotropic, and L2 weighs the directions
-the network regresses loosely as much as those it regresses precisely. Chosen on the validation
-images (`python scripts/retrieval_check.py` prints both searches). It serves a closed database: a
-CAD model whose training images were left out of the fit is never retrieved under it
-(`python scripts/metric_check.py`), so a model added to the database later must be searched by L2.
+Every profile retrieves by ``l2``, the paper's search; ``evaluate`` reports the fitted metric's
+Top-1 beside it (``retrieval.by_embedding_mahalanobis``), as a diagnosis: the regression's
+residuals are far from isotropic, and L2 weighs the directions the network regresses loosely as
+much as those it regresses precisely. The metric serves a closed database only: a CAD model whose
+training images were left out of the fit is never retrieved under it (`python scripts/metric_check.py`),
+so it is not the paper's method and never its headline figure.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from shapepose.checkpoint import load_checkpoint
 from shapepose.decoding import Decoder
 from shapepose.geometry.bins import RotationCodec, TranslationCodec
 from shapepose.models.regression import RegressionNet, RegressorSpec
-from shapepose.retrieval_metric import load_metric
+from shapepose.retrieval_metric import FILE as METRIC_FILE, METRICS, load_metric
 
 
 @dataclass
@@ -63,3 +63,18 @@ def load_regressor(model_dir: str | Path, device: torch.device, index: str = "ex
     return TrainedRegressor(model=model, decoder=decoder, image_size=int(meta["image_size"]),
                             variant=meta["variant"], cad_fingerprint=meta["cad_fingerprint"],
                             n_shapes=spec.n_shapes)
+
+
+def other_searches(trained: TrainedRegressor, model_dir: str | Path, metric: str,
+                   device: torch.device) -> dict[str, Decoder]:
+    """``trained``'s shape database under every metric but ``metric`` that ``model_dir`` serves:
+    L2 always, ``mahalanobis`` where ``train_regressor`` fitted it (none without an embedding)."""
+    if trained.decoder.shape_db is None:
+        return {}
+    fitted = (Path(model_dir) / METRIC_FILE).is_file()
+    searches = {}
+    for name in METRICS:
+        if name != metric and (name == "l2" or fitted):
+            whitening = load_metric(Path(model_dir), name)
+            searches[name] = trained.decoder.under(None if whitening is None else whitening.to(device))
+    return searches

@@ -93,11 +93,16 @@ def _retrieval_by(sub: pd.DataFrame, column: str, categories: list[str]) -> dict
     return {"mean": {"top1": _class_mean(per_cat)}, "pooled": {"top1": top1(correct)}}
 
 
-def evaluate_predictions(pred: pd.DataFrame, categories: list[str]) -> dict:
+EMBEDDING_SEARCH = "pred_shape_id_embedding_"   # + a metric's name: a further search's column
+
+
+def evaluate_predictions(pred: pd.DataFrame, categories: list[str], metric: str = "l2") -> dict:
     """The metrics of a predictions table (columns: category, shape_id, rot_err_deg,
     retrieval_correct, pred_shape_id_classifier and pred_shape_id_embedding (-1 throughout where
-    the network has no such retrieval: ``by_classifier`` / ``by_embedding`` are then left out),
-    flags, box, t_err_xy, t_rel_err_z)."""
+    the network has no such retrieval: ``by_classifier`` / ``by_embedding_<metric>`` are then left
+    out), flags, box, t_err_xy, t_rel_err_z). ``pred_shape_id_embedding`` is the search under
+    ``metric`` (``by_embedding_<metric>``); each ``pred_shape_id_embedding_<name>`` column is
+    another search of the same embedding (``by_embedding_<name>``)."""
     masks = subset_masks(pred)
     default = pred[masks["default"]]
     main = _group_figures(default, categories)
@@ -105,7 +110,11 @@ def evaluate_predictions(pred: pd.DataFrame, categories: list[str]) -> dict:
     if (pred["pred_shape_id_classifier"] >= 0).all():
         retrieval["by_classifier"] = _retrieval_by(default, "pred_shape_id_classifier", categories)
     if "pred_shape_id_embedding" in pred and (pred["pred_shape_id_embedding"] >= 0).all():
-        retrieval["by_embedding"] = _retrieval_by(default, "pred_shape_id_embedding", categories)
+        retrieval[f"by_embedding_{metric}"] = _retrieval_by(default, "pred_shape_id_embedding",
+                                                             categories)
+        for column in sorted(c for c in pred.columns if c.startswith(EMBEDDING_SEARCH)):
+            retrieval[f"by_embedding_{column[len(EMBEDDING_SEARCH):]}"] = _retrieval_by(
+                default, column, categories)
     subsets = {}
     for name in SUBSETS:
         groups = _group_figures(pred[masks[name]], categories)

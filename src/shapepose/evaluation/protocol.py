@@ -6,6 +6,8 @@ boxes. Every test instance gets a prediction; the metrics filter (see ``metrics`
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
 import torch
@@ -14,7 +16,7 @@ from shapepose.data.augment import cut_crops, normalize, object_boxes, translati
 from shapepose.data.instances import (FLAG_COLUMNS, PRED_ROTATION_COLUMNS, ROTATION_COLUMNS,
                                       default_mask)
 from shapepose.data.prepared import Prepared
-from shapepose.decoding import decode
+from shapepose.decoding import Decoder, decode
 from shapepose.errors import DataError
 from shapepose.evaluation.inference import TrainedRegressor
 from shapepose.evaluation.metrics import evaluate_predictions, size_groups
@@ -29,9 +31,14 @@ CARRIED_COLUMNS = ["instance_id", "image_path", "category", "shape_id", "cad_ind
 
 @torch.no_grad()
 def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, batch_size: int,
-                 dtype: torch.dtype | None, device: torch.device) -> pd.DataFrame:
+                 dtype: torch.dtype | None, device: torch.device,
+                 searches: Mapping[str, Decoder] | None = None) -> pd.DataFrame:
     """Predictions (rotation, translation, retrieval, scores) for table rows, one row each; a
-    retrieval that the network cannot make (no classifier, no embedding) is -1 in its column."""
+    retrieval that the network cannot make (no classifier, no embedding) is -1 in its column.
+    ``searches`` names further searches of the embedding (decoders of the same database under
+    another metric, :meth:`Decoder.under`): each adds ``pred_shape_id_embedding_<name>``, from the
+    same forward pass."""
+    searches = dict(searches or {})
     df = data.table.iloc[rows].reset_index(drop=True)
     boxes = object_boxes(data.table)[rows]
     parts: list[dict[str, np.ndarray]] = []
@@ -43,6 +50,8 @@ def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, ba
         with autocast(device, dtype):
             out = trained.model(images)
         pred = decode(out, trained.decoder)
+        for name, decoder in searches.items():
+            pred[f"embedding_top_{name}"] = decode(out, decoder)["embedding_top"]
         parts.append({k: v.cpu().numpy() for k, v in pred.items()})
     pred = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     R = pred["rotation"].astype(np.float64)
@@ -76,6 +85,8 @@ def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, ba
         out_df["pred_shape_id_embedding"] = pred["embedding_top"][:, 0].astype(np.int64)
         out_df["embedding_dist"] = pred["embedding_dist"][:, 0].astype(np.float64)
         top, scores = pred["embedding_top"], -pred["embedding_dist"]
+        for name in searches:
+            out_df[f"pred_shape_id_embedding_{name}"] = pred[f"embedding_top_{name}"][:, 0].astype(np.int64)
     else:
         out_df["pred_shape_id_embedding"] = -1
         top, scores = pred["classifier_top"], pred["classifier_scores"]
@@ -87,9 +98,11 @@ def predict_rows(trained: TrainedRegressor, data: Prepared, rows: np.ndarray, ba
 
 
 def evaluate_variant(trained: TrainedRegressor, data: Prepared, categories: list[str],
-                     batch_size: int, dtype: torch.dtype | None,
-                     device: torch.device) -> tuple[pd.DataFrame, dict]:
-    """Predict every test instance and compute the metrics."""
+                     batch_size: int, dtype: torch.dtype | None, device: torch.device,
+                     metric: str = "l2", searches: Mapping[str, Decoder] | None = None
+                     ) -> tuple[pd.DataFrame, dict]:
+    """Predict every test instance and compute the metrics; ``metric`` names the search of
+    ``trained``'s own decoder, ``searches`` the others (see :func:`predict_rows`)."""
     if trained.cad_fingerprint != data.cad_fingerprint:
         raise DataError(f"model {trained.variant} was trained on another CAD database than "
                         "data/prepared/cad (fingerprints differ); retrain it")
@@ -99,8 +112,8 @@ def evaluate_variant(trained: TrainedRegressor, data: Prepared, categories: list
         raise DataError(f"data/prepared/instances.parquet: no test instances of {missing}; "
                         "the protocol's class mean needs every category in data.categories")
     rows = np.flatnonzero(test.to_numpy())
-    pred = predict_rows(trained, data, rows, batch_size, dtype, device)
+    pred = predict_rows(trained, data, rows, batch_size, dtype, device, searches)
     pred["in_default"] = default_mask(pred)
     pred["size_group"] = size_groups(pred)
-    metrics = evaluate_predictions(pred, categories)
+    metrics = evaluate_predictions(pred, categories, metric)
     return pred, metrics

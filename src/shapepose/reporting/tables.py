@@ -274,8 +274,9 @@ def read_eval_metrics(path: str | Path, variant: str, row: Variant,
         _get(data, field, path)
     _get(data, "retrieval.method", path, "a string")
     # A variant without an embedding retrieves by its classifier; one with an embedding by the
-    # nearest embedding, and by its classifier only when it has one (not with the triplet loss).
-    _get(data, "retrieval.by_embedding.mean.top1" if row.embedding != "none"
+    # nearest embedding (always by L2, the paper's search), and by its classifier only when it has
+    # one (not with the triplet loss).
+    _get(data, "retrieval.by_embedding_l2.mean.top1" if row.embedding != "none"
          else "retrieval.by_classifier.mean.top1", path)
     known = DATASET_CATEGORIES[got_dataset]
     _check_categories(data, "pose.per_category", path, ("med_err_deg", "acc_pi6"), known)
@@ -405,6 +406,17 @@ def _pose_by_category(variants: Sequence[VariantMetrics]) -> Table:
                  headers, latex, tuple(rows), tuple(str(k) for k in range(len(rows))))
 
 
+# The searches of the retrieval tables' last columns: (key in metrics' `retrieval`, column title).
+SEARCH_COLUMNS = (("by_embedding_l2", "Mean (embedding, L2)"),
+                  ("by_embedding_mahalanobis", "Mean (embedding, Mahalanobis)"),
+                  ("by_classifier", "Mean (classifier)"))
+
+
+def _search_top1(retrieval: Mapping, key: str) -> float | None:
+    """The class-mean Top-1 of one search (None where the variant has no such search)."""
+    return retrieval.get(key, {}).get("mean", {}).get("top1")
+
+
 def _retrieval_by_category(variants: Sequence[VariantMetrics]) -> Table:
     """Table 2 transposed: a row per category (and the means), a column per variant."""
     retrieval = [v.data["retrieval"] for v in variants]
@@ -415,10 +427,8 @@ def _retrieval_by_category(variants: Sequence[VariantMetrics]) -> Table:
     rows.append(("Mean", *(Num(class_mean({c: x["top1"] for c, x in r["per_category"].items()}), 3)
                            for r in retrieval)))
     rows.append(("Pooled", *(Num(r["pooled"]["top1"], 3) for r in retrieval)))
-    rows.append(("Mean (embedding)", *(Num(r.get("by_embedding", {}).get("mean", {}).get("top1"), 3)
-                                       for r in retrieval)))
-    rows.append(("Mean (classifier)", *(Num(r.get("by_classifier", {}).get("mean", {}).get("top1"), 3)
-                                        for r in retrieval)))
+    for key, label in SEARCH_COLUMNS:
+        rows.append((label, *(Num(_search_top1(r, key), 3) for r in retrieval)))
     headers, latex = _headers(("Category",), variants)
     return Table("retrieval_comparison",
                  f"3D model retrieval, Top-1 accuracy with ground-truth boxes (paper Table 2, "
@@ -438,26 +448,27 @@ def retrieval_comparison(variants: Sequence[VariantMetrics]) -> Table:
         values = [row.values[c] for c in CATEGORIES]
         rows.append((row.method, MISSING, published.DATASET, MISSING,
                      *(Num(x, 2, "higher") for x in values), Num(class_mean(values), 3, "higher"),
-                     Num(None, 3), Num(None, 3), Num(None, 3)))
+                     Num(None, 3), *(Num(None, 3) for _ in SEARCH_COLUMNS)))
         groups.append(published.DATASET)
     order = {"none": 0, "entangled": 1, "disentangled": 2}
     for v in sorted(variants, key=lambda v: (order[v.embedding], v.bins, v.name)):
         retrieval = v.data["retrieval"]
         per_cat = retrieval["per_category"]
         values = [per_cat[c]["top1"] if c in per_cat else None for c in CATEGORIES]
-        by_embedding = retrieval.get("by_embedding", {}).get("mean", {}).get("top1")
-        by_classifier = retrieval.get("by_classifier", {}).get("mean", {}).get("top1")
         rows.append((*_our_label_cells(v), retrieval["method"],
                      *(Num(x, 2, "higher") for x in values), Num(class_mean(values), 3, "higher"),
-                     Num(retrieval["pooled"]["top1"], 3, "higher"), Num(by_embedding, 3, "higher"),
-                     Num(by_classifier, 3, "higher")))
+                     Num(retrieval["pooled"]["top1"], 3, "higher"),
+                     *(Num(_search_top1(retrieval, key), 3, "higher") for key, _ in SEARCH_COLUMNS)))
         groups.append(v.dataset_label)
     headers = ("Method", "Variant", "Dataset", "Retrieved by", *CATEGORY_HEADERS, "Mean", "Pooled",
-               "Mean (embedding)", "Mean (classifier)")
+               *(label for _, label in SEARCH_COLUMNS))
     return Table("retrieval_comparison",
                  "3D model retrieval, Top-1 accuracy with ground-truth boxes (paper Table 2). "
-                 "Mean = class mean of the per-category values of the primary retrieval; the last "
-                 "two columns are the class means retrieving by the embedding and by the classifier.",
+                 "Mean = class mean of the per-category values of the primary retrieval (the nearest "
+                 "embedding by L2, the paper's search; the classifier without an embedding); the last "
+                 "three columns are the class means of each search: the embedding by L2, the "
+                 "embedding under the Mahalanobis metric fitted on the training residuals (closed "
+                 "database only), the classifier.",
                  headers, headers, tuple(rows), tuple(groups))
 
 

@@ -3,11 +3,12 @@
 The paper's Stage II target is the Stage I embedding of the object's model *in the object's pose*;
 retrieval compares the regressed shape vector with the database (the model's vector averaged over
 `embedding.database_rotations` poses). Were Stage I's shape vector pose-invariant, as the paper
-intends, the two would coincide. Here they do not: `scripts/retrieval_check.py` puts a target at a
-mean L2 of about 11.6 from its own model's database vector, with the nearest other model at a median
-12.1. This probe retrains one disentangled variant with the shape half of every target replaced by
-its model's database vector (the pose half unchanged) and prints its validation figures beside the
-committed run's: if the pose noise of the targets were what limits retrieval, Top-1 would rise.
+intends, the two would coincide. `shapepose check retrieval` shows how far apart they are: the mean
+L2 of a target to its own model's database vector, beside the median distance from a database
+vector to the nearest other model's. This probe retrains one disentangled variant with the shape
+half of every target replaced by its model's database vector (the pose half unchanged) and prints
+its validation figures beside the committed run's: if the pose noise of the targets were what
+limits retrieval, Top-1 would rise.
 
 Trains in `experiments/target_probe/` (its own `data/targets`, checkpoints and model; the committed
 `data/prepared`, `data/bins` and `models/pretrain` linked in), about as long as the variant's

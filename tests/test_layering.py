@@ -1,7 +1,9 @@
 """Imports only run downward: plumbing (the runtime among it: device, threads, the GPU pool), then
 geometry, retrieval indices and metrics, and data, then the networks and what both training and evaluation share
 (decoding, checkpoints, data-parallel processes), then training and evaluation side by side, then
-reporting and the command line. Within a level a module imports only from its own package.
+reporting and the checks of trained models (which use both training's and evaluation's code), then
+the command line (``shapepose predict`` and ``shapepose check``). Within a level a module imports
+only from its own package.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ LEVELS: tuple[tuple[str, ...], ...] = (
     ("shapepose.synth", "shapepose.models", "shapepose.losses", "shapepose.decoding",
      "shapepose.checkpoint", "shapepose.distributed"),
     ("shapepose.train", "shapepose.evaluation"),
-    ("shapepose.reporting", "shapepose.cli"),
+    ("shapepose.reporting", "shapepose.checks"),
+    ("shapepose.cli",),
 )
 
 

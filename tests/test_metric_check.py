@@ -1,12 +1,12 @@
-"""``scripts/metric_check.py``: the alternatives to the fitted metric it prints, and its split of the
-CAD models into fitted and held-out ones."""
+"""``shapepose check metric`` (:mod:`shapepose.checks.metric`): the alternatives to the fitted metric
+it prints, and its split of the CAD models into fitted and held-out ones."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from scripts_module import load_script
+from shapepose.checks import metric as check
 from shapepose.retrieval_metric import fit_whitening
 
 
@@ -17,7 +17,6 @@ def _distances(whitening, query: torch.Tensor, database: torch.Tensor) -> torch.
 def test_the_held_out_models_come_from_every_category_and_leave_each_one_fitted_models() -> None:
     """A fifth of each category's models is held out: at least one, never all of them; a category
     of one model keeps it in the fit; the same seed draws the same models."""
-    check = load_script("metric_check")
     category = np.array(["car"] * 10 + ["boat"] * 3 + ["sofa"] * 2 + ["train"])
     held = check.holdout_split(category, 0.2, np.random.default_rng(0))
     counts = {c: int((category[held] == c).sum()) for c in ("car", "boat", "sofa", "train")}
@@ -30,7 +29,6 @@ def test_the_in_span_metric_ignores_the_directions_the_predictions_never_vary_in
     """Predictions vary in the first two of four coordinates only; the database also differs in the
     third. The in-span metric is blind to the third coordinate (two models differing only there are
     equally near), while the pseudo-inverse of the whole residual covariance keeps it."""
-    check = load_script("metric_check")
     rng = np.random.default_rng(1)
     database = torch.tensor([[0.0, 0.0, 0.0, 0.0], [4.0, 0.0, 0.0, 0.0], [0.0, 4.0, 0.0, 0.0],
                              [0.0, 0.0, 3.0, 0.0]])
@@ -49,7 +47,6 @@ def test_the_in_span_metric_ignores_the_directions_the_predictions_never_vary_in
 def test_a_floor_below_every_eigenvalue_is_the_plain_metric_and_a_high_one_is_l2() -> None:
     """On a full-rank residual covariance a negligible floor changes no distance; a floor far above
     every eigenvalue makes the metric a scaled L2 around the residuals' mean."""
-    check = load_script("metric_check")
     rng = np.random.default_rng(2)
     database = torch.from_numpy(rng.normal(0, 5, (6, 3))).float()
     ids = rng.integers(0, 6, 500)
@@ -66,7 +63,6 @@ def test_a_floor_below_every_eigenvalue_is_the_plain_metric_and_a_high_one_is_l2
 
 def test_the_head_refit_recovers_a_linear_map_with_its_bias() -> None:
     """Targets made by an exact affine map of the features are reproduced by the refitted head."""
-    check = load_script("metric_check")
     rng = np.random.default_rng(3)
     features = torch.from_numpy(rng.normal(size=(200, 5))).float()
     weights, bias = torch.from_numpy(rng.normal(size=(5, 4))), torch.tensor([1.0, -2.0, 0.5, 3.0])

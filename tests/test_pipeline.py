@@ -1,7 +1,7 @@
 """End to end: the whole pipeline on the `smoke` profile in a copy of the project, run as `make repro`
 runs it (`scripts/repro.py`, two stages at a time); a serial `dvc repro` of some stages again that
-changes no byte of dvc.lock, metrics/ or reports/; `shapepose predict` on its
-models; bad parameters through `dvc exp run -S`."""
+changes no byte of dvc.lock, metrics/ or reports/; `shapepose predict` and `shapepose check` on
+its models; bad parameters through `dvc exp run -S`."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from scripts_module import load_script
 from shapepose import cli
 from shapepose.compose import compose_params
 from shapepose.data.instances import PRED_ROTATION_COLUMNS
@@ -178,6 +179,174 @@ def test_predict_rejects_bad_input(smoke: Path, tmp_path: Path, monkeypatch: pyt
         stderr = capsys.readouterr().err
         assert stop.value.code == 2, (needle, stderr)
         assert needle in stderr and len(stderr.strip().splitlines()) == 1, (needle, stderr)
+
+
+def _check(root: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+           *args: str) -> str:
+    """``shapepose check ARGS`` in ``root`` through ``cli.main`` (what the console script calls,
+    with its arguments from ``sys.argv``), in this process: a process per check would spend most
+    of its time importing torch. Returns what it printed; torch's thread count is restored (the
+    check sets the profile's)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    monkeypatch.chdir(root)
+    monkeypatch.setattr(sys, "argv", ["shapepose", "check", *args])
+    try:
+        cli.main()
+    finally:
+        torch.set_num_threads(threads)
+    return capsys.readouterr().out
+
+
+def _refused(root: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+             *args: str) -> str:
+    """The one line ``shapepose check ARGS`` exits with (status 2)."""
+    monkeypatch.chdir(root)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["check", *args])
+    stderr = capsys.readouterr().err
+    assert stop.value.code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    return stderr
+
+
+def _table(text: str, header: str) -> list[list[str]]:
+    """The cells of each row of the Markdown table whose header line starts with ``header``."""
+    lines = text.splitlines()
+    start = next(k for k, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip().strip("|").split("|")])
+    return rows
+
+
+def _fractions(cells: list[str]) -> bool:
+    """Whether every cell is a number in [0, 1] (of ``a ± b``, ``a``)."""
+    return all(0.0 <= float(cell.split(" ± ")[0]) <= 1.0 for cell in cells)
+
+
+def _figures(cell: str) -> tuple[float, float, float]:
+    """``MedErr° / Acc_π/6 / Top-1``, each checked to lie in its range."""
+    med_err, acc, top1 = cell.split(" / ")
+    assert med_err.endswith("°") and 0.0 <= float(med_err[:-1]) <= 180.0, cell
+    assert _fractions([acc, top1]), cell
+    return float(med_err[:-1]), float(acc), float(top1)
+
+
+def _eval_figures(root: Path, variant: str, retrieval: str = "mean") -> tuple[float, float, float]:
+    """``metrics/eval/<variant>.json``'s class means as the checks print them (Top-1 of the
+    ``retrieval`` entry: ``mean``, the headline, or a ``by_...`` search)."""
+    m = json.loads((root / "metrics/eval" / f"{variant}.json").read_text())
+    top1 = m["retrieval"][retrieval] if retrieval == "mean" else m["retrieval"][retrieval]["mean"]
+    return (round(m["pose"]["mean"]["med_err_deg"], 1), round(m["pose"]["mean"]["acc_pi6"], 3),
+            round(top1["top1"], 3))
+
+
+@pytest.mark.slow
+def test_check_fit_prints_a_row_per_variant_and_the_evaluate_stages_test_figures(
+        smoke: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """`shapepose check fit`: one row per variant asked for, the fit and validation columns in
+    range, the test column `evaluate`'s; under `--metric mahalanobis` the test Top-1 of a variant
+    with an embedding is `evaluate`'s search under that metric, and a variant without one is
+    unchanged (it retrieves by its classifier). An unknown variant is refused in one line."""
+    variants = ["full-b32", "noemb-b32"]
+    by_l2 = _table(_check(smoke, monkeypatch, capsys, "fit", "--variants", *variants), "| Variant |")
+    assert [row[0] for row in by_l2] == variants
+    for variant, fit, validation, test in by_l2:
+        assert _figures(fit) and _figures(validation)
+        assert _figures(test) == _eval_figures(smoke, variant)
+    by_metric = _table(_check(smoke, monkeypatch, capsys, "fit", "--variants", *variants,
+                              "--metric", "mahalanobis"), "| Variant |")
+    assert _figures(by_metric[0][3]) == _eval_figures(smoke, "full-b32", "by_embedding_mahalanobis")
+    for column in (1, 2):                              # the metric moves retrieval, not the pose
+        assert _figures(by_metric[0][column])[:2] == _figures(by_l2[0][column])[:2]
+    assert by_metric[1] == by_l2[1]
+    stderr = _refused(smoke, monkeypatch, capsys, "fit", "--variants", "full-b32", "full-b99")
+    assert "--variants full-b99: not a variant of params.yaml" in stderr and "noemb-b32" in stderr
+
+
+@pytest.mark.slow
+def test_check_retrieval_and_metric_search_as_the_evaluate_stage_does(
+        smoke: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """`shapepose check retrieval`: a row per split, every Top-1 in [0, 1], and on the test split
+    the L2, Mahalanobis and classifier Top-1 of `evaluate`'s own predictions (all objects);
+    the hedging table splits the test objects in thirds. `shapepose check metric`: L2 there too,
+    the metric refitted here equal to the committed one, the held-out table a row per split and
+    part. Both refuse a variant without an embedding."""
+    pred = pd.read_parquet(smoke / "data/eval/full-b32/predictions.parquet")
+    expected = {column: f"{(pred[column] == pred['shape_id']).mean():.3f}" for column in
+                ("pred_shape_id_embedding", "pred_shape_id_embedding_mahalanobis",
+                 "pred_shape_id_classifier")}
+    out = _check(smoke, monkeypatch, capsys, "retrieval", "--variants", "full-b32")
+    assert out.startswith("## full-b32 (disentangled")
+    splits = _table(out, "| split | n |")
+    assert [row[0] for row in splits] == ["validation", "test"] and int(splits[1][1]) == len(pred)
+    assert all(_fractions(row[4:]) for row in splits)
+    assert [splits[1][k] for k in (5, 9, 10)] == list(expected.values())
+    thirds = _table(out.split("test, by the classifier's confidence:")[1], "| third |")
+    assert [row[0] for row in thirds[:3]] == ["low", "middle", "high"]
+    assert sum(int(row[1]) for row in thirds[:3]) == len(pred)
+
+    out = _check(smoke, monkeypatch, capsys, "metric", "--variants", "full-b32", "--splits", "2")
+    searches = {row[0]: row for row in _table(out, "| search |")}
+    committed = searches["Mahalanobis, pseudo-inverse (committed)"]
+    assert len(searches) == 7 and all(_fractions(row[2:]) for row in searches.values())
+    assert searches["L2 (the paper)"][3] == expected["pred_shape_id_embedding"]
+    assert committed[3] == expected["pred_shape_id_embedding_mahalanobis"]
+    assert searches["the same, refitted here"][1] == committed[1]       # as many directions
+    held = _table(out, "| split | objects of the models |")
+    assert [row[:2] for row in held] == [["validation", "held out"], ["validation", "fitted"],
+                                         ["test", "held out"], ["test", "fitted"]]
+    assert all(_fractions([cell for cell in row[2:] if cell != "–"]) for row in held)
+    for check in ("retrieval", "metric"):
+        stderr = _refused(smoke, monkeypatch, capsys, check, "--variants", "noemb-b32")
+        assert "--variants noemb-b32: has no embedding" in stderr, stderr
+
+
+@pytest.mark.slow
+def test_check_symmetry_and_oracle_print_a_row_per_category_embedding_and_variant(
+        smoke: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """`shapepose check symmetry`: a row per category and one for all, IoUs in [0, 1], and the pose
+    error of Stage I's held-out volumes that `train_embedding` reported, never above it when a half
+    turn counts as right. `shapepose check oracle`: a row per embedding, per variant with an
+    embedding and split, and per variant for the error tails."""
+    params = yaml.safe_load((smoke / "params.yaml").read_text())
+    stage_i = json.loads((smoke / "metrics/embedding/disentangled.json").read_text())
+    rows = _table(_check(smoke, monkeypatch, capsys, "symmetry"), "| category |")
+    assert [row[0] for row in rows] == [*params["data"]["categories"], "**all**"]
+    reported = {**{c: f["med_err_deg"] for c, f in stage_i["pose_per_category"].items()},
+                "**all**": stage_i["pose_med_err_deg"]}
+    for category, _, *ious, med_err, flipped in rows:
+        assert _fractions(ious), ious
+        assert med_err == f"{reported[category]:.1f}°"
+        assert float(flipped[:-1]) <= float(med_err[:-1])
+
+    out = _check(smoke, monkeypatch, capsys, "oracle")
+    oracle = _table(out, "| embedding |")
+    assert [row[0] for row in oracle] == params["embedding"]["kinds"]
+    assert all(_fractions([row[2]]) for row in oracle)
+    with_embedding = [v for v, row in params["variants"].items() if row["embedding"] != "none"]
+    gap = _table(out, "| variant | embedding | split |")
+    assert sorted((row[0], row[2]) for row in gap) == sorted(
+        (v, split) for v in with_embedding for split in ("train", "test"))
+    assert all(_fractions([row[5]]) for row in gap)
+    tails = _table(out, "| variant | default-set test objects |")
+    assert [row[0] for row in tails] == list(params["variants"])
+    for row in tails:
+        assert 0.0 <= float(row[2][:-1]) + float(row[3][:-1]) <= 100.0, row
+
+
+@pytest.mark.slow
+def test_the_large_cad_sweep_times_the_retrieval_of_a_trained_model(smoke: Path) -> None:
+    """`scripts/large_cad_sweep.py`'s timing of each model it trains (`tests/test_large_cad_sweep.py`
+    runs the rest of it), on a smoke model: the exact search over its database and its classifier
+    head, both timed."""
+    n_shapes = json.loads((smoke / "metrics/embedding/disentangled.json").read_text())["n_shapes"]
+    times = load_script("large_cad_sweep").retrieval_times(smoke / "models/regressor/full-b32", "auto")
+    assert times["index"] == "exact" and times["n_shapes"] == n_shapes
+    assert times["embedding_ms"] > 0 and times["classifier_ms"] > 0
 
 
 # One stage of every kind, forced to run again in a copy of the smoke project: every byte DVC and git

@@ -1,13 +1,16 @@
-"""``scripts/retrieval_check.py``'s hedging table: objects in thirds by the classifier's
-confidence, the distance of each prediction to the database vector the classifier expects, and
-how concentrated the answers are."""
+"""``shapepose check retrieval``'s hedging table (:mod:`shapepose.checks.retrieval`): objects in
+thirds by the classifier's confidence, the distance of each prediction to the database vector the
+classifier expects, and how concentrated the answers are; and the searches it compares
+(:mod:`shapepose.checks.workspace`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from scripts_module import load_script
+from shapepose.checks import retrieval as check
+from shapepose.checks.workspace import top1
+from shapepose.retrieval_metric import ResidualWhitening
 
 
 def _cells(row: str) -> list[str]:
@@ -19,7 +22,6 @@ def test_a_hedged_prediction_lies_on_the_expected_vector_and_the_thirds_follow_c
     two models and predicted next to their average (the hedge), three leaning to the right model.
     The least sure third is the torn one: its predictions lie next to the expected database vector
     and retrieve none of their models, while the sure third retrieves every one."""
-    check = load_script("retrieval_check")
     database = torch.tensor([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
     truth = np.array([0, 1, 2, 0, 1, 2, 0, 0, 0])
     probs = torch.zeros(9, 4)
@@ -42,7 +44,6 @@ def test_the_answers_concentration_is_the_8_most_chosen_models_share() -> None:
     """Ten objects of ten models: the classifier names each one's own, the embedding sends all to
     model 0. The 8 most-chosen models take all of the embedding's answers and 8 of 10 of the
     classifier's and of the true models."""
-    check = load_script("retrieval_check")
     database = torch.stack([torch.arange(10.0) * 10, torch.zeros(10)], 1)
     truth = np.arange(10)
     probs = torch.eye(10)
@@ -55,8 +56,6 @@ def test_the_search_under_a_fitted_metric_gets_its_own_column() -> None:
     """Under the identity whitening the Mahalanobis column repeats the L2 one; under a whitening
     whose mean undoes a shared offset of the predictions it retrieves what L2 misses; without a
     metric the column is empty."""
-    check = load_script("retrieval_check")
-    from shapepose.retrieval_metric import ResidualWhitening
     database = torch.tensor([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
     truth = np.array([0, 1, 2, 3, 0, 1])
     probs = torch.eye(4)[truth] * 0.6 + 0.1
@@ -68,6 +67,6 @@ def test_the_search_under_a_fitted_metric_gets_its_own_column() -> None:
     assert all(_cells(row)[7] == _cells(row)[4] for row in identity[:3])
     assert "embedding (Mahalanobis) " in identity[-1]
     offset = database[truth] + torch.tensor([6.0, 0.0])        # every prediction 6 to the right
-    assert check.top1(offset, database, truth) == 0.5           # models 0 and 2 go to 1 and 3
-    assert check.top1(offset, database, truth,
-                      whitening=ResidualWhitening(torch.tensor([6.0, 0.0]), torch.eye(2))) == 1.0
+    assert top1(offset, database, truth) == 0.5                 # models 0 and 2 go to 1 and 3
+    assert top1(offset, database, truth,
+                whitening=ResidualWhitening(torch.tensor([6.0, 0.0]), torch.eye(2))) == 1.0

@@ -10,7 +10,7 @@ import torch
 import trimesh
 from trimesh.exchange.binvox import load_binvox
 
-from scripts_module import load_script
+from shapepose.checks.symmetry import HALF_TURNS, half_turn_iou
 from shapepose.data.voxels import (VolumeRotator, iou, mesh_radius, read_binvox, voxel_centres,
                                    voxelize_mesh, voxelize_models, winding_number, write_binvox)
 from shapepose.errors import DataError
@@ -200,10 +200,8 @@ def test_rotator_ignores_autocast(models: list[trimesh.Trimesh]) -> None:
 @pytest.mark.parametrize("name,R", [("z (up)", rot_z(np.pi)), ("x", rot_x(np.pi)),
                                     ("y", rot_z(np.pi / 2) @ rot_x(np.pi) @ rot_z(-np.pi / 2))])
 def test_the_symmetry_checks_half_turns_are_the_rotators(name: str, R: np.ndarray) -> None:
-    """``scripts/symmetry_check.py`` turns a canonical grid half a turn about an axis by reversing
+    """``shapepose check symmetry`` turns a canonical grid half a turn about an axis by reversing
     two index axes; the online rotator, which builds Stage I's inputs, must give that very grid."""
-    script = load_script("symmetry_check")
-    HALF_TURNS, half_turn_iou = script.HALF_TURNS, script.half_turn_iou
 
     points = np.random.default_rng(3).uniform(-0.9, 0.9, (400, 3))
     rotator = VolumeRotator([points], resolution=16)

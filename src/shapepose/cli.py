@@ -1,4 +1,4 @@
-"""``shapepose`` command line: run a trained model on your own photos.
+"""``shapepose`` command line: run a trained model on your own photos, and check the trained models.
 
 ``shapepose predict IMAGE --box x1,y1,x2,y2 [--box ...] [--boxes FILE.json] [--model DIR] [--out DIR]
 [--index auto]``
@@ -6,12 +6,17 @@ prints, for every box, the retrieved CAD model, its top-5, the rotation (matrix 
 the up-to-scale translation and the bin confidence, and writes an overlay PNG per image and the
 retrieved CAD model per box. Boxes are pixel coordinates, 0-based, x2/y2 exclusive (as in the
 instance table). Bad input exits with status 2 and one line naming what was wrong.
+
+``shapepose check {fit,retrieval,metric,symmetry,oracle} [options]`` runs one of the checks of
+:mod:`shapepose.checks` on the trained models of the last ``dvc repro`` (from the project root) and
+prints Markdown tables; ``shapepose check NAME --help`` says what each one answers.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -25,7 +30,7 @@ from shapepose.data.crops import build_crop_cache
 from shapepose.data.meshes import CadModel, read_cad_models
 from shapepose.data.prepared import cad_index
 from shapepose.decoding import decode
-from shapepose.errors import DataError
+from shapepose.errors import ConfigError, DataError
 from shapepose.evaluation.inference import TrainedRegressor, load_regressor
 from shapepose.geometry.camera import translation_to_camera
 from shapepose.geometry.rotations import matrix_to_euler
@@ -222,7 +227,40 @@ def cmd_predict(args: argparse.Namespace) -> None:
     print(json.dumps(results, indent=2))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def first_sentence(doc: str) -> str:
+    """The first sentence of a docstring's first paragraph, on one line."""
+    paragraph = " ".join(doc.split("\n\n")[0].split())
+    return re.split(r"(?<=[.?])\s", paragraph, maxsplit=1)[0]
+
+
+def cmd_check(args: argparse.Namespace) -> None:
+    """One check of :mod:`shapepose.checks`; a request it refuses, or a workspace it cannot read,
+    is a usage error."""
+    from shapepose.checks.workspace import CheckError
+
+    try:
+        args.run(args)
+    except (CheckError, ConfigError, DataError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def add_checks(parser: argparse.ArgumentParser) -> None:
+    """The subcommands of ``shapepose check``, one per module of :mod:`shapepose.checks`, their
+    help its docstring. Imported here only: ``shapepose predict`` starts without what the checks
+    import (OmegaConf, matplotlib, DVCLive)."""
+    from shapepose.checks import fit, metric, oracle, retrieval, symmetry
+
+    checks = parser.add_subparsers(dest="check", required=True)
+    for module in (fit, retrieval, metric, symmetry, oracle):
+        doc = module.__doc__
+        c = checks.add_parser(module.__name__.rsplit(".", 1)[1], help=first_sentence(doc),
+                              description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(c)
+        c.set_defaults(func=cmd_check, run=module.run)
+
+
+def build_parser(with_checks: bool = True) -> argparse.ArgumentParser:
+    """The command line; ``with_checks=False`` leaves the subcommands of ``check`` out."""
     parser = argparse.ArgumentParser(prog="shapepose", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("predict", help="retrieve and pose the objects in boxes of your own images")
@@ -241,11 +279,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "fitted in the model directory, and retrieves only models it was fitted on)")
     p.add_argument("--no-outputs", action="store_true", help="print JSON only")
     p.set_defaults(func=cmd_predict)
+    p = sub.add_parser("check", help="check the trained models of the last dvc repro",
+                       description="Checks of the trained models of the last `dvc repro`, run from "
+                                   "the project root; each prints Markdown tables (docs/checks.md).")
+    if with_checks:
+        add_checks(p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(with_checks=argv[:1] == ["check"]).parse_args(argv)
     try:
         args.func(args)
     except UsageError as exc:

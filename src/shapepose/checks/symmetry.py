@@ -7,12 +7,12 @@ For each category, printed as a Markdown table:
   over the category's models (1 = the volume cannot tell the two poses apart); and the same for
   the half turns about the other two axes, for comparison;
 - the committed Stage I network's pose-head median error on its own held-out rotated volumes (the
-  samples behind ``metrics/embedding/<embedding>.json``'s ``pose_per_category``, which it
+  samples behind `metrics/embedding/<embedding>.json`'s `pose_per_category`, which it
   reproduces), and the median error when a prediction half a turn about the up axis from the truth
   also counts as right: min(err(R̂, R), err(R̂, R·Rz(π))), since the volume of R·M is that of
   R·Rz(π)·M when M is symmetric under Rz(π).
 
-Run after `dvc repro`: `python scripts/symmetry_check.py [--embedding disentangled]`.
+Run after `dvc repro`: `shapepose check symmetry [--embedding disentangled]`.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shapepose.checks.workspace import CheckError
 from shapepose.config import load_params
 from shapepose.data.voxels import VolumeRotator, iou
 from shapepose.geometry.bins import RotationCodec
@@ -33,6 +34,12 @@ from shapepose.train.embedding import evaluation_samples, load_embedding_net, ru
 
 # Half turns of a grid indexed [ix, iy, iz] and centred on the model origin: each flips two axes.
 HALF_TURNS = {"z (up)": (0, 1), "x": (1, 2), "y": (0, 2)}
+VOXELS = Path("data/voxels")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--embedding", default="disentangled", choices=["disentangled", "entangled"],
+                        help="the Stage I network (one of params.yaml's embedding.kinds)")
 
 
 def half_turn_iou(grids: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
@@ -40,21 +47,21 @@ def half_turn_iou(grids: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
     return np.array([iou(g, np.flip(g, axis=axes)) for g in grids])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--embedding", default="disentangled", choices=["disentangled", "entangled"])
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     cfg = load_params(Path("params.yaml"))
+    if args.embedding not in cfg.embedding.kinds:
+        raise CheckError(f"--embedding {args.embedding}: not trained by this project "
+                         f"(embedding.kinds: {list(cfg.embedding.kinds)})")
     set_threads(cfg.device.workers)
     device = select_device()
-    models = json.loads(Path("data/voxels/models.json").read_text())
+    models = json.loads((VOXELS / "models.json").read_text())
     categories = np.array([m["category"] for m in models])
-    grids = np.load("data/voxels/voxels.npy").astype(bool)
+    grids = np.load(VOXELS / "voxels.npy").astype(bool)
     ious = {name: half_turn_iou(grids, axes) for name, axes in HALF_TURNS.items()}
 
     e = cfg.embedding
     model = load_embedding_net(f"models/embedding/{args.embedding}/model.pt", device)
-    rotator = VolumeRotator.load("data/voxels/samples.npz", device)
+    rotator = VolumeRotator.load(VOXELS / "samples.npz", device)
     codec = RotationCodec(read_bins("data/bins", e.bins), cfg.bins.alpha, cfg.bins.beta_deg).to(device)
     ids, R = evaluation_samples(rotator.n_shapes, e.eval_samples, cfg.seed)
     out = run_network(model, rotator, ids, R, device, resolve_dtype(cfg.device.precision, device))
@@ -77,7 +84,3 @@ def main() -> None:
     print(f"| **all** | {len(models)} | "
           + " | ".join(f"{ious[name].mean():.3f}" for name in HALF_TURNS)
           + f" | {np.median(err):.1f}° | {np.median(err_flip):.1f}° |")
-
-
-if __name__ == "__main__":
-    main()

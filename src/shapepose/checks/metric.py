@@ -5,44 +5,65 @@ For each variant with an embedding (default: full-b32 and entangled-b32) the com
 predicts the retrieval vectors of its training, validation and test rows, without augmentation
 (all objects, not class means). Printed:
 
-1. Top-1 of the validation and test objects under each search compared when
-   `retrieval.metric: mahalanobis` was chosen (`shapepose.retrieval_metric`): L2 (the paper's);
-   the committed metric; the same metric refitted here on the training rows (it must equal the
-   committed one); the metric restricted to the span of the predictions (the directions the head's
-   output varies in, without the database's own); the metric with every eigenvalue of the residual
-   covariance floored at 1e-2 and 1e-4 of their mean instead of the pseudo-inverse; L2 after a
-   least-squares refit of the head's retrieval rows from the backbone features to the Stage I
-   targets of the training rows.
+1. Top-1 of the validation and test objects under each search (`shapepose.retrieval_metric`):
+   L2 (the paper's); the Mahalanobis metric `train_regressor` fitted (the committed one); the same
+   metric refitted here on the training rows (it must equal the committed one); the metric
+   restricted to the span of the predictions (the directions the head's output varies in, without
+   the database's own); the metric with every eigenvalue of the residual covariance floored at
+   1e-2 and 1e-4 of their mean instead of the pseudo-inverse; L2 after a least-squares refit of the
+   head's retrieval rows from the backbone features to the Stage I targets of the training rows.
 2. Models outside the fit: a seeded fraction (`--holdout`) of each category's CAD models is held
    out of the fit, the metric is refitted on the training rows of the other models only, and the
    validation and test objects of both parts are retrieved (against the whole database) by L2, by
    the metric fitted on all models and by the metric fitted without the held-out ones (the
-   pseudo-inverse, and the eigenvalue floors); mean +- std
-   over `--splits` random splits. The network was trained on images of every model, so this
-   measures how the metric carries to models whose residuals it never saw, not how the network
-   regresses models it never saw.
+   pseudo-inverse, and the eigenvalue floors); mean ± std over `--splits` random splits. The
+   network was trained on images of every model, so this measures how the metric carries to
+   models whose residuals it never saw, not how the network regresses models it never saw.
 
-Run after `dvc repro`: `python scripts/metric_check.py [--variants full-b32] [--holdout 0.2]
-[--splits 5]` (it shares `scripts/fit_check.py`'s set-up and `scripts/retrieval_check.py`'s
-predictions and search).
+Run after `dvc repro`: `shapepose check metric [--variants full-b32] [--holdout 0.2]
+[--splits 5]`.
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from fit_check import committed_workspace
-from retrieval_check import EmbeddingVariant, Predictions, load_variant, predicted, split_rows, top1
+from shapepose.checks.workspace import (EmbeddingVariant, Predictions, checked_variants,
+                                        committed_workspace, load_variant, top1)
 from shapepose.retrieval_metric import RTOL, ResidualWhitening, fit_whitening, load_metric
 
+DEFAULT_VARIANTS = ["full-b32", "entangled-b32"]
 FLOORS = (1e-2, 1e-4)   # eigenvalue floors, as fractions of the mean eigenvalue
 EVALUATED = ("validation", "test")
 HOLDOUT_SEARCHES = ("L2", "metric fitted on all models", "metric fitted without the held-out models",
                     *(f"the same, eigenvalues floored at {f:g} of their mean" for f in FLOORS))
+
+
+def holdout_fraction(text: str) -> float:
+    """``--holdout``: a fraction strictly between 0 and 1."""
+    value = float(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1), got {text}")
+    return value
+
+
+def positive(text: str) -> int:
+    """``--splits``: a count of at least 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS,
+                        help="variants with an embedding (and its fitted metric)")
+    parser.add_argument("--holdout", type=holdout_fraction, default=0.2,
+                        help="fraction of each category's models held out of the fit")
+    parser.add_argument("--splits", type=positive, default=5, help="random held-out splits")
 
 
 def residuals(query: torch.Tensor, ids: np.ndarray, database: torch.Tensor) -> torch.Tensor:
@@ -130,8 +151,9 @@ def search_table(loaded: EmbeddingVariant, out: dict[str, Predictions], truth: d
 def holdout_table(out: dict[str, Predictions], truth: dict[str, np.ndarray], database: torch.Tensor,
                   refitted: ResidualWhitening, shape_category: np.ndarray, fraction: float, splits: int,
                   rng: np.random.Generator) -> list[str]:
-    """Part 2: Top-1 of the held-out and the fitted models' objects, mean +- std over ``splits``
-    random held-out splits (see the module docstring)."""
+    """Part 2: Top-1 of the held-out and the fitted models' objects, mean ± std over ``splits``
+    random held-out splits (see the module docstring); a split whose part has no objects of a
+    split of the rows adds nothing to that cell (– where no split has any)."""
     fit_query, fit_ids = out["train"].vectors, truth["train"]
     scores: dict[tuple[str, str, str], list[float]] = {}
     dims = []
@@ -146,8 +168,9 @@ def holdout_table(out: dict[str, Predictions], truth: dict[str, np.ndarray], dat
             for models, mask in (("held out", is_held), ("fitted", ~is_held)):
                 query = out[split].vectors[torch.from_numpy(mask)]
                 for search, whitening in zip(HOLDOUT_SEARCHES, (None, refitted, without, *floors)):
-                    scores.setdefault((split, models, search), []).append(
-                        top1(query, database, truth[split][mask], whitening=whitening))
+                    values = scores.setdefault((split, models, search), [])
+                    if mask.any():
+                        values.append(top1(query, database, truth[split][mask], whitening=whitening))
     lines = [f"Models outside the fit ({fraction:g} of each category's models held out, {splits} "
              f"splits; the metric fitted without them keeps {min(dims)}–{max(dims)} directions, "
              f"against {refitted.whiten.shape[0]}):", "",
@@ -159,39 +182,29 @@ def holdout_table(out: dict[str, Predictions], truth: dict[str, np.ndarray], dat
             for search in HOLDOUT_SEARCHES:
                 values = scores[(split, models, search)]
                 spread = np.std(values, ddof=1) if len(values) > 1 else 0.0
-                cells.append(f"{np.mean(values):.3f} ± {spread:.3f}")
+                cells.append(f"{np.mean(values):.3f} ± {spread:.3f}" if values else "–")
             lines.append(f"| {split} | {models} | " + " | ".join(cells) + " |")
     return lines
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variants", nargs="+", default=["full-b32", "entangled-b32"])
-    parser.add_argument("--holdout", type=float, default=0.2, help="fraction of each category's models")
-    parser.add_argument("--splits", type=int, default=5, help="random held-out splits")
-    args = parser.parse_args()
-    if not 0 < args.holdout < 1:
-        parser.error(f"--holdout must be in (0, 1), got {args.holdout}")
-    cfg, device, dtype, data, train_rows, val_rows = committed_workspace()
-    rows = {"train": train_rows, "validation": val_rows, "test": split_rows(data, "test")}
+def run(args: argparse.Namespace) -> None:
+    ws = committed_workspace()
+    variants = checked_variants(ws.cfg, args.variants, embedding=True)
+    data = ws.data
+    rows = {"train": ws.train_rows, "validation": ws.val_rows, "test": ws.split_rows("test")}
     shape_id = data.table["shape_id"].to_numpy(np.int64)
     truth = {split: shape_id[r] for split, r in rows.items()}
     shape_category = (data.table.groupby("shape_id")["category"].first()
                       .reindex(range(data.n_shapes)).to_numpy())
-    for variant in args.variants:
-        loaded = load_variant(cfg, data, variant, device)
-        out = {split: predicted(loaded.trained.model, loaded.make, r, loaded.part,
-                                cfg.regressor.batch_size, dtype) for split, r in rows.items()}
+    for variant in variants:
+        loaded = load_variant(ws, variant)
+        out = {split: loaded.predicted(ws, r) for split, r in rows.items()}
         refitted = fit_whitening(out["train"].vectors, torch.from_numpy(truth["train"]), loaded.database)
         committed = load_metric(loaded.model_dir, "mahalanobis")
-        print(f"## {variant} ({loaded.embedding}; {len(train_rows)} training objects fitted; the "
+        print(f"## {variant} ({loaded.embedding}; {len(ws.train_rows)} training objects fitted; the "
               f"committed metric keeps {committed.whiten.shape[0]} of {loaded.database.shape[1]} "
               "directions)\n")
-        print("\n".join(search_table(loaded, out, truth, train_rows, refitted)) + "\n")
+        print("\n".join(search_table(loaded, out, truth, ws.train_rows, refitted)) + "\n")
         print("\n".join(holdout_table(out, truth, loaded.database, refitted, shape_category,
-                                      args.holdout, args.splits, np.random.default_rng([cfg.seed, 23])))
-              + "\n")
-
-
-if __name__ == "__main__":
-    main()
+                                      args.holdout, args.splits,
+                                      np.random.default_rng([ws.cfg.seed, 23]))) + "\n")

@@ -26,7 +26,7 @@ JOBS ?= 2
 REPRO_FLAGS ?=
 repro: setup
 	$(PY) scripts/repro.py --jobs $(JOBS) $(REPRO_FLAGS)
-	$(PY) -m shapepose.reporting.readme README.md reports/tables
+	$(PY) -m shapepose.reporting.readme README.md reports/tables --docs docs
 
 # One pytest worker per core; each test file stays on one worker (module fixtures run once); the
 # slowest tests are listed at the end, to see what sets the suite's pace.
@@ -53,6 +53,8 @@ params: setup
 clean-venv:
 	rm -rf $(VENV)
 
-# Copy the committed tables into README.md (between the results markers) after `dvc repro`.
+# Copy the committed tables into README.md (between the results markers) after `dvc repro`, and
+# the stage times and the claims into the docs pages that carry their markers (docs/performance.md,
+# docs/results.md).
 readme: setup
-	$(PY) -m shapepose.reporting.readme README.md reports/tables
+	$(PY) -m shapepose.reporting.readme README.md reports/tables --docs docs

@@ -182,14 +182,20 @@ def test_readme_results_are_the_committed_tables() -> None:
 
 
 def test_readme_wall_times_and_claims_are_the_committed_reports() -> None:
-    """The per-stage wall times and the claims table are reports/ files, pasted by `make readme`."""
-    from shapepose.reporting.readme import FILE_BLOCKS, file_block, markers, replace_block
+    """The per-stage wall times and the claims table are reports/ files, pasted by `make readme`
+    into the page that carries their markers (docs/performance.md, docs/results.md)."""
+    from shapepose.reporting.readme import FILE_BLOCKS, doc_pages, file_block, markers, replace_block
 
-    text = (ROOT / "README.md").read_text()
+    pages = [ROOT / "README.md", *doc_pages(ROOT / "docs")]
     for name, file_name in FILE_BLOCKS:
-        pasted = replace_block(text, *markers(name), lambda: file_block(ROOT / "reports" / file_name),
-                               ROOT / "README.md")
-        assert pasted == text, f"README.md's {name} block is not reports/{file_name}: run `make readme`"
+        carriers = [page for page in pages if markers(name)[0] in page.read_text()]
+        assert carriers, f"no page carries the {name} block of reports/{file_name}"
+        for page in carriers:
+            text = page.read_text()
+            pasted = replace_block(text, *markers(name),
+                                   lambda: file_block(ROOT / "reports" / file_name), page)
+            assert pasted == text, (f"{page.relative_to(ROOT)}'s {name} block is not "
+                                    f"reports/{file_name}: run `make readme`")
 
 
 @pytest.mark.parametrize("argv", [["s.py"], ["s.py", "joint"], ["s.py", "entangled", "extra"]])

@@ -16,7 +16,7 @@ from shapepose.categories import CATEGORIES, SHORT_NAMES
 from shapepose.config import Variant, variant_targets
 from shapepose.errors import DataError
 from shapepose.reporting import published
-from shapepose.reporting.readme import BEGIN, END, update_readme
+from shapepose.reporting.readme import BEGIN, END, update_all
 from shapepose.reporting.tables import (TABLE_NAMES, build_tables, class_mean, format_number, pose_comparison,
                                         read_eval_metrics, retrieval_comparison, to_csv, to_latex,
                                         to_markdown, write_tables)
@@ -209,14 +209,14 @@ def test_readme_results_section_is_replaced_idempotently(tmp_path):
     (tmp_path / "reports/figures/error_cdf.png").write_bytes(b"png")
     readme = tmp_path / "README.md"
     readme.write_text(f"# Title\n\nintro\n\n{BEGIN}\nold results\n{END}\n\n## After\n")
-    assert update_readme(readme, tmp_path / "reports/tables") is True
+    assert update_all(readme, tmp_path / "reports/tables")[readme] is True
     first = readme.read_text()
     assert first.startswith("# Title\n\nintro\n\n") and first.endswith(f"{END}\n\n## After\n")
     assert "old results" not in first
     assert "### Pose ablation (paper Table 3)" in first and "| Ours (32 bins)" in first
     assert "![Rotation error CDF](reports/figures/error_cdf.png)" in first
     assert "qualitative.png" not in first          # only figures that exist are linked
-    assert update_readme(readme, tmp_path / "reports/tables") is False
+    assert update_all(readme, tmp_path / "reports/tables")[readme] is False
     assert readme.read_text() == first
 
 
@@ -228,11 +228,11 @@ def test_readme_file_blocks_take_the_reports_files(tmp_path):
     readme = tmp_path / "README.md"
     readme.write_text(f"{BEGIN}\n{END}\n\ntimes:\n<!-- stage-times:begin -->\nold\n"
                       "<!-- stage-times:end -->\nafter\n")
-    assert update_readme(readme, tmp_path / "reports/tables") is True
+    assert update_all(readme, tmp_path / "reports/tables")[readme] is True
     text = readme.read_text()
     assert ("<!-- stage-times:begin -->\n\n| stage | s |\n|---|---|\n| `x` | 1 |\n\n"
             "<!-- stage-times:end -->\nafter\n") in text and "\nold\n" not in text
-    assert update_readme(readme, tmp_path / "reports/tables") is False
+    assert update_all(readme, tmp_path / "reports/tables")[readme] is False
 
 
 def test_readme_block_without_its_report_fails_clearly(tmp_path):
@@ -241,7 +241,7 @@ def test_readme_block_without_its_report_fails_clearly(tmp_path):
     text = f"{BEGIN}\n{END}\n<!-- claims:begin -->\n<!-- claims:end -->\n"
     readme.write_text(text)
     with pytest.raises(DataError, match="seed_sweep.md: not found"):
-        update_readme(readme, tmp_path / "reports/tables")
+        update_all(readme, tmp_path / "reports/tables")
     assert readme.read_text() == text
 
 
@@ -250,7 +250,7 @@ def test_readme_without_proper_markers_fails_clearly(tmp_path, text):
     readme = tmp_path / "README.md"
     readme.write_text(text)
     with pytest.raises(DataError, match="README.md: expected one '<!-- results:begin -->'"):
-        update_readme(readme, tmp_path / "reports/tables")
+        update_all(readme, tmp_path / "reports/tables")
     assert readme.read_text() == text
 
 

@@ -112,15 +112,6 @@ def write_if_changed(path: Path, text: str, new: str) -> bool:
     return True
 
 
-def update_readme(readme_path: str | Path, tables_dir: str | Path) -> bool:
-    """Replace the generated sections of ``readme_path``; True when the file changed."""
-    readme_path, tables_dir = Path(readme_path), Path(tables_dir)
-    if not readme_path.is_file():
-        raise DataError(f"{readme_path}: not found")
-    text = readme_path.read_text(encoding="utf-8")
-    return write_if_changed(readme_path, text, regenerate(text, readme_path, tables_dir, True))
-
-
 def doc_pages(docs_dir: str | Path) -> list[Path]:
     """The ``*.md`` pages of ``docs_dir`` (sorted; none when it does not exist) that carry the
     markers of a generated block."""

@@ -2,8 +2,9 @@
 
 1. Training images/s (forward, backward and AdamW step of the whole regression network with a
    32-bin head, bf16 autocast, channels-last, as `train_regressor` runs it) of each backbone at the
-   profile's input size, with the ratio to ``resnet10``. The candidates are run four times, interleaved
-   (``resnet10, resnet10s, ..., resnet10, resnet10s, ...``), and each gets its better round: the
+   profile's input size, with the ratio to the first (``resnet10``; ``--backbones`` names
+   others). The candidates are run four times, interleaved (``resnet10, resnet10s, ...,
+   resnet10, resnet10s, ...``), and each gets its better round: the
    host's speed drifts by 10% within minutes, which one pass would read as a difference.
    A ``(stock)`` row is the same network with oneDNN's weight gradient everywhere instead of the
    matrix product on small maps (:mod:`shapepose.models.window_conv`).
@@ -11,7 +12,8 @@
    gradient and with the matrix product: at 64 px the last stage works on 2x2 maps, where 512
    channels cost several times what their FLOPs predict.
 
-Run: `python benchmarks/bench_backbones.py [--size 64] [--batch 64] [--threads 2] [--precision bf16]`
+Run: `python benchmarks/bench_backbones.py [--size 64] [--batch 64] [--threads 2] [--precision bf16]
+[--backbones resnet10s4 resnet50]`
 (``--precision fp32``: no autocast; on a CPU without bf16 instructions, bf16 is emulated and many
 times slower than fp32).
 """
@@ -72,19 +74,25 @@ def conv_step(channels: int, side: int, batch: int, dtype: torch.dtype | None, w
     return step
 
 
+#: The default networks: the slim ResNets, each with and without the window weight gradient.
+CANDIDATES = ("resnet10", "resnet10s", "resnet10s (stock)", "resnet10s4", "resnet10s4 (stock)",
+              "resnet8s4", "resnet18")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--precision", choices=("bf16", "fp32"), default="bf16")
+    parser.add_argument("--backbones", nargs="+", default=list(CANDIDATES),
+                        help="the networks to time; the ratios are to the first")
     args = parser.parse_args()
     set_threads(args.threads)
     dtype = resolve_dtype(args.precision, torch.device("cpu"))
     print(f"training step, {args.size} px, batch {args.batch}, {args.threads} threads, "
           f"{args.precision}")
-    candidates = ("resnet10", "resnet10s", "resnet10s (stock)", "resnet10s4", "resnet10s4 (stock)",
-                  "resnet8s4", "resnet18")
+    candidates = args.backbones
     steps = {name: network_step(name.split()[0], args.size, args.batch, dtype, "stock" not in name)
              for name in candidates}
     rates = {name: 0.0 for name in candidates}
@@ -92,7 +100,7 @@ def main() -> None:
         for name in candidates:
             rates[name] = max(rates[name], images_per_s(steps[name], args.batch))
     for name in candidates:
-        print(f"  {name:<18} {rates[name]:7.0f} images/s  x{rates[name] / rates['resnet10']:.2f}")
+        print(f"  {name:<18} {rates[name]:7.0f} images/s  x{rates[name] / rates[candidates[0]]:.2f}")
     print("one 3x3 convolution per stage, forward+backward (the stage's map at this input size)")
     side = args.size // 4
     print("  (oneDNN's weight gradient | the matrix product of shapepose.models.window_conv)")

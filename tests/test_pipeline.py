@@ -268,6 +268,48 @@ def test_check_fit_prints_a_row_per_variant_and_the_evaluate_stages_test_figures
 
 
 @pytest.mark.slow
+def test_regime_study_collects_the_workspace_and_plans_a_point_it_has_not_run(smoke: Path) -> None:
+    """`scripts/regime_study.py collect --workspace NAME` on the smoke run: the claim variants' test
+    figures are `evaluate`'s and their fit columns `shapepose check fit --json`'s, in range; `queue
+    --dry-run` prints the point's `dvc exp run --queue` with its overrides and targets, and none
+    for a point already collected."""
+    study = [sys.executable, "scripts/regime_study.py"]
+    try:
+        run = subprocess.run(study + ["collect", "--workspace", "smoke", "--n", "40"], cwd=smoke,
+                             env=ENV, capture_output=True, text=True)
+        assert run.returncode == 0, run.stdout + run.stderr
+        record = json.loads((smoke / "reports/regime_study/smoke.json").read_text())
+        assert record["level"] is None and record["seed"] == 0
+        assert record["params"]["regressor.backbone"] == "resnet10s4"
+        for variant in ("noemb-b32", "entangled-b32", "full-b32"):
+            pose, top1 = record["test"][variant]["pose"]["mean"], record["test"][variant]["retrieval"]
+            assert (round(pose["med_err_deg"], 1), round(pose["acc_pi6"], 3),
+                    round(top1["mean"]["top1"], 3)) == _eval_figures(smoke, variant)
+            for column in ("fit", "validation"):
+                m = record[column][variant]
+                assert 0 <= m["pose"]["mean"]["med_err_deg"] <= 180, (variant, column)
+                assert 0 <= m["pose"]["mean"]["acc_pi6"] <= 1 and 0 <= m["retrieval"]["mean"]["top1"] <= 1
+        assert "by_embedding_l2" in record["test"]["full-b32"]["retrieval"]
+        queue = study + ["queue", "--levels", "25", "--seeds", "0", "--dry-run", "--regimes"]
+        plan = subprocess.run(queue + ["wide", "cpu"], cwd=smoke, env=ENV, capture_output=True,
+                              text=True, check=True).stdout.splitlines()
+        assert plan[0] == ("dvc exp run --queue --name r25-wide-s0 -S synth.train_images=1250 "
+                           "-S seed=0 -S regressor.backbone=resnet50 -S regressor.image_size=48 "
+                           "-S regressor.epochs=16 evaluate@noemb-b32 evaluate@entangled-b32 "
+                           "evaluate@full-b32")
+        assert plan[1].startswith("dvc exp run --queue --name r25-cpu-s0 "
+                                  "-S synth.train_images=1250 -S seed=0 evaluate@")
+        assert len(plan) == 2
+        points = smoke / "reports/regime_study"
+        shutil.copy(points / "smoke.json", points / "r25-cpu-s0.json")    # a collected point
+        again = subprocess.run(queue + ["cpu"], cwd=smoke, env=ENV, capture_output=True, text=True,
+                               check=True)
+        assert again.stdout == ""
+    finally:
+        shutil.rmtree(smoke / "reports/regime_study", ignore_errors=True)
+
+
+@pytest.mark.slow
 def test_check_retrieval_and_metric_search_as_the_evaluate_stage_does(
         smoke: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     """`shapepose check retrieval`: a row per split, every Top-1 in [0, 1], and on the test split

@@ -14,18 +14,23 @@ Markdown table.
 then the `evaluate` stage's search under that metric (`retrieval.by_embedding_<metric>`). A
 variant without an embedding retrieves by its classifier under either.
 
+`--json PATH` also writes the three columns' whole metrics dicts, ``{variant: {"fit", "validation",
+"test"}}`` (what `scripts/regime_study.py collect` reads).
+
 Run after `dvc repro`: `shapepose check fit [--variants full-b32 noemb-b32] [--n 1500]
-[--metric mahalanobis]`.
+[--metric mahalanobis] [--json fit.json]`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from shapepose.atomic import atomic_path
 from shapepose.checks.workspace import EVAL, MODELS, CheckError, checked_variants, committed_workspace
 from shapepose.data.instances import default_mask
 from shapepose.evaluation.inference import TrainedRegressor, load_regressor
@@ -40,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--metric", choices=METRICS,
                         help="retrieval metric of the embedding (default: params.yaml's "
                              "retrieval.metric)")
+    parser.add_argument("--json", type=Path, help="also write the metrics dicts to this file")
 
 
 def scored(pred: pd.DataFrame, categories: list[str]) -> dict:
@@ -86,10 +92,15 @@ def run(args: argparse.Namespace) -> None:
           f"training objects, validation: {len(ws.val_rows)} held-out objects, no augmentation; "
           f"retrieval by the embedding under {metric}.\n")
     print("| Variant | fit | validation | test |\n|---|---|---|---|")
+    columns = {}
     for variant in variants:
         trained = load_regressor(MODELS / variant, ws.device, cfg.retrieval.index, metric)
-        row = [figures(scored(predict_rows(trained, ws.data, rows, cfg.regressor.batch_size, ws.dtype,
-                                           ws.device), categories))
-               for rows in (fit_rows, ws.val_rows)]
+        fit, val = (scored(predict_rows(trained, ws.data, rows, cfg.regressor.batch_size, ws.dtype,
+                                        ws.device), categories)
+                    for rows in (fit_rows, ws.val_rows))
         test = committed_test_metrics(variant, trained, metric, cfg.retrieval.metric)
-        print(f"| {variant} | {row[0]} | {row[1]} | {figures(test)} |")
+        columns[variant] = {"fit": fit, "validation": val, "test": test}
+        print(f"| {variant} | {figures(fit)} | {figures(val)} | {figures(test)} |")
+    if args.json:
+        with atomic_path(args.json) as tmp:
+            tmp.write_text(json.dumps(columns, indent=2) + "\n")

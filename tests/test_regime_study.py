@@ -4,6 +4,7 @@ figure of a constructed results set with one claim that holds, one that fails an
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import matplotlib.image
@@ -104,3 +105,11 @@ def test_the_report_calls_a_claim_that_holds_one_that_fails_and_a_tie(tmp_path: 
     assert np.ptp(image[..., :3]) > 0.5           # drawn, not blank
     with pytest.raises(ValueError, match="no points collected"):
         write_report([], table, png)
+
+
+def test_the_committed_report_is_the_generators_output_of_the_committed_points() -> None:
+    """`reports/claims_by_regime.md` is `regime_study.py report` of `reports/regime_study/*.json`."""
+    records = [json.loads(p.read_text()) for p in sorted((ROOT / "reports/regime_study").glob("*.json"))]
+    assert records, "no committed points"
+    assert (ROOT / "reports/claims_by_regime.md").read_text() == claims_by_regime(
+        [r for r in records if r["level"] is not None]), "run `python scripts/regime_study.py report`"

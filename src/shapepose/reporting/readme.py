@@ -4,7 +4,8 @@
 README, the text between ``<!-- results:begin -->`` and ``<!-- results:end -->`` with the Markdown
 tables and links to the main figures, and the text between ``<!-- NAME:begin -->`` and
 ``<!-- NAME:end -->`` with ``reports/`` files for each of :data:`FILE_BLOCKS` whose markers it has
-(the per-stage wall times of ``scripts/repro.py``, the claims of ``scripts/seed_sweep.py``). Every
+(the per-stage wall times of ``scripts/repro.py``, the claims of ``scripts/seed_sweep.py`` and of
+``scripts/regime_study.py``). Every
 ``*.md`` page of the docs folder (``docs/`` beside the README unless ``--docs`` names another) that
 carries any of those markers is regenerated the same way, its figure links relative to its own
 folder; a page without markers is left alone. So no figure is pasted by hand. Every page is
@@ -28,7 +29,8 @@ def markers(name: str) -> tuple[str, str]:
 
 
 BEGIN, END = markers("results")
-FILE_BLOCKS = (("stage-times", "stage_times.md"), ("claims", "seed_sweep.md"))
+FILE_BLOCKS = (("stage-times", "stage_times.md"), ("claims", "seed_sweep.md"),
+               ("regimes", "claims_by_regime.md"))
 SECTIONS = (("pose_ablation", "Pose ablation (paper Table 3)"),
             ("retrieval_comparison", "Shape retrieval (paper Table 2)"),
             ("pose_comparison", "Pose estimation per category (paper Table 1)"),
@@ -78,7 +80,8 @@ def file_block(path: Path) -> str:
     """A ``reports/`` file as the body of its block."""
     if not path.is_file():
         raise DataError(f"{path}: not found (a page carries its block's markers; run the script "
-                        "that writes it: scripts/repro.py --out, scripts/seed_sweep.py)")
+                        "that writes it: scripts/repro.py --out, scripts/seed_sweep.py, "
+                        "scripts/regime_study.py report)")
     return path.read_text(encoding="utf-8").strip() + "\n"
 
 

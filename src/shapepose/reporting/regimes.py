@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 
 from shapepose.atomic import atomic_path
 from shapepose.reporting.claims import CLAIMS, FIGURES, figure, verdict
@@ -31,9 +32,11 @@ STUDY_VARIANTS = ("noemb-b32", "entangled-b32", "full-b32")
 #: (about 1.57 objects an image: 20,000 images give 31,482 training objects, 398 a model).
 LEVELS = {25: 1250, 100: 5000, 400: 20000}
 #: Regime -> its ``-S`` overrides of the ``cpu`` profile. ``wide``: the paper's backbone (ResNet-50,
-#: a 2,048-d feature, twice the 1,024-d embedding) at 48 px, trained for 16 epochs.
+#: a 2,048-d feature, twice the 1,024-d embedding) at 48 px, trained for 16 epochs; ``long``: the
+#: profile's 256-d ``resnet10s4`` trained for 48 epochs (what the training length alone does).
 REGIMES: dict[str, dict[str, object]] = {
     "cpu": {},
+    "long": {"regressor.epochs": 48},
     "wide": {"regressor.backbone": "resnet50", "regressor.image_size": 48, "regressor.epochs": 16},
 }
 #: The figures of a claim: MedErr, Acc_π/6 and the headline Top-1 (L2 for an embedding variant).
@@ -160,6 +163,7 @@ def regime_figure(records: Sequence[Mapping]) -> Figure:
     axes = fig.subplots(1, len(CLAIM_FIGURES))
     groups = _groups(records)
     regimes = sorted({regime for _, regime in groups})
+    levels = sorted({level for level, _ in groups})
     colors = {v: f"C{i}" for i, v in enumerate(STUDY_VARIANTS)}
     markers = dict(zip(regimes, "osD^v"))
     for ax, k in zip(axes, CLAIM_FIGURES):
@@ -180,6 +184,8 @@ def regime_figure(records: Sequence[Mapping]) -> Figure:
                                 linestyle=style, capsize=3,
                                 label=f"{variant}, {regime}" if column == "test" else None)
         ax.set_xscale("log")
+        ax.set_xticks(levels, [str(level) for level in levels])
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("training images per CAD model")
         ax.set_title(title + " (dotted: fit on training objects)")
         ax.grid(alpha=0.3)

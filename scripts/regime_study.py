@@ -6,8 +6,9 @@ evaluation under the point's ``-S`` overrides; the seed reseeds the whole pipeli
 ``pretrain``, Stage II), and DVC's run cache shares what two points have in common (a seed's
 Stage I between regimes).
 
-- ``queue``: ``dvc exp run --queue`` for every point asked for that is neither collected nor an
-  experiment already (a finished point is never run again); then ``dvc queue start -j 2``.
+- ``queue``: ``dvc exp run --queue`` for every point asked for that is not collected, not an
+  experiment already and not waiting or running in the queue (a finished point is never run
+  again; a failed one is queued again); then ``dvc queue start -j 2``.
 - ``collect``: each finished study experiment not yet collected (or, with ``--workspace NAME``, the
   workspace itself, e.g. the committed default run as ``r400-cpu-s0``) is checked out in a git
   worktree sharing this repository's DVC cache; its test metrics and ``shapepose check fit``
@@ -64,8 +65,10 @@ def experiments() -> dict[str, str]:
 
 
 def queued() -> set[str]:
-    """The names of the experiments waiting in or run by DVC's queue."""
-    return set(re.findall(r"^[0-9a-f]{7,}\s+(\S+)", _run(["dvc", "queue", "status"]), re.M))
+    """The names of the experiments waiting in or running in DVC's queue (a failed one may be
+    queued again)."""
+    rows = re.findall(r"^[0-9a-f]{7,}\s+(\S+)\s.*\s(\S+)\s*$", _run(["dvc", "queue", "status"]), re.M)
+    return {name for name, status in rows if status in ("Queued", "Running")}
 
 
 def collected() -> set[str]:

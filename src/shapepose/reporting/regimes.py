@@ -107,6 +107,11 @@ def _mean_se(values: np.ndarray, digits: int) -> str:
     return f"{values.mean():.{digits}f} ± {values.std(ddof=1) / np.sqrt(len(values)):.{digits}f}"
 
 
+def _gain(better: np.ndarray, worse: np.ndarray, lower_is_better: bool) -> float:
+    """The difference of the means in the claim's favour (no standard error: one seed, or fit)."""
+    return float(worse.mean() - better.mean() if lower_is_better else better.mean() - worse.mean())
+
+
 def claims_by_regime(records: Sequence[Mapping]) -> str:
     """The Markdown report: every variant's test and fit figures at each (level, regime), then each
     embedding claim's gain ± SE and verdict on test, with the gain on training objects beside."""
@@ -144,10 +149,9 @@ def claims_by_regime(records: Sequence[Mapping]) -> str:
                 _, title, digits, lower = FIGURES[k]
                 a, b = (_values(group, "test", v, k) for v in (better, worse))
                 fa, fb = (_values(group, "fit", v, k) for v in (better, worse))
-                fit_gain = (fb - fa).mean() if lower else (fa - fb).mean()
+                fit_gain = _gain(fa, fb, lower)
                 if len(group) < 2:
-                    gain = (b - a).mean() if lower else (a - b).mean()
-                    cell, call = f"{gain:+.{digits}f}", "one seed"
+                    cell, call = f"{_gain(a, b, lower):+.{digits}f}", "one seed"
                 else:
                     gain, se, call = verdict(a, b, lower)
                     cell, call = f"{gain:+.{digits}f} ± {se:.{digits}f}", f"**{call}**"

@@ -17,7 +17,7 @@ Stage I between regimes).
   the collected points.
 
 Run from the project root of a ``dvc repro``'d workspace: ``python scripts/regime_study.py queue
---levels 25 --regimes cpu wide --seeds 0 1 2``, ``dvc queue start -j 2``, then ``python
+--levels 25 --regimes cpu long --seeds 0 1 2``, ``dvc queue start -j 2``, then ``python
 scripts/regime_study.py collect`` and ``report``; ``dvc exp show`` lists the points.
 """
 

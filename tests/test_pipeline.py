@@ -381,6 +381,39 @@ def test_check_symmetry_and_oracle_print_a_row_per_category_embedding_and_varian
 
 
 @pytest.mark.slow
+def test_check_gradients_measures_every_term_of_every_variant_at_init_and_trained(
+        smoke: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """`shapepose check gradients`: for each trained variant, at its initialisation and trained,
+    at the backbone feature and weights, shares of the six terms that sum to one, no embedding
+    term (and no cosine with it) without an embedding, and the printed rows the JSON's."""
+    params = yaml.safe_load((smoke / "params.yaml").read_text())
+    out = tmp_path / "gradients.json"
+    printed = _check(smoke, monkeypatch, capsys, "gradients", "--n", "40", "--json", str(out))
+    measured = json.loads(out.read_text())
+    assert measured["objects"] == 40 and sorted(measured["variants"]) == sorted(params["variants"])
+    for variant, states in measured["variants"].items():
+        embedded = params["variants"][variant]["embedding"] != "none"
+        assert sorted(states) == ["init", "trained"]
+        for places in states.values():
+            assert sorted(places) == ["feature", "weights"]
+            for m in places.values():
+                assert np.isclose(sum(m["shares"].values()), 1.0)
+                assert (m["shares"]["embed"] > 0) == embedded
+                assert (m["cosines"]["embed|rotation"] is not None) == embedded
+                assert all(c is None or -1 <= c[0] <= 1 for c in m["cosines"].values())
+    rows = _table(printed, "| variant | state | at |")
+    assert [(r[0], r[1], r[2]) for r in rows] == [
+        (v, state, at) for v in measured["variants"] for state in ("init", "trained")
+        for at in ("feature", "weights")]
+    full = measured["variants"]["full-b32"]["trained"]["weights"]["shares"]["embed"]
+    assert rows[[r[:3] for r in rows].index(["full-b32", "trained", "weights"])][3].startswith(
+        f"{full:.1%}")
+    stderr = _refused(smoke, monkeypatch, capsys, "gradients", "--variants", "no-such-variant")
+    assert "--variants no-such-variant: not a variant of params.yaml" in stderr
+
+
+@pytest.mark.slow
 def test_the_large_cad_sweep_times_the_retrieval_of_a_trained_model(smoke: Path) -> None:
     """`scripts/large_cad_sweep.py`'s timing of each model it trains (`tests/test_large_cad_sweep.py`
     runs the rest of it), on a smoke model: the exact search over its database and its classifier

@@ -7,7 +7,7 @@ the up-to-scale translation and the bin confidence, and writes an overlay PNG pe
 retrieved CAD model per box. Boxes are pixel coordinates, 0-based, x2/y2 exclusive (as in the
 instance table). Bad input exits with status 2 and one line naming what was wrong.
 
-``shapepose check {fit,retrieval,metric,symmetry,oracle} [options]`` runs one of the checks of
+``shapepose check {fit,retrieval,metric,symmetry,oracle,gradients} [options]`` runs one of the checks of
 :mod:`shapepose.checks` on the trained models of the last ``dvc repro`` (from the project root) and
 prints Markdown tables; ``shapepose check NAME --help`` says what each one answers.
 """
@@ -248,10 +248,10 @@ def add_checks(parser: argparse.ArgumentParser) -> None:
     """The subcommands of ``shapepose check``, one per module of :mod:`shapepose.checks`, their
     help its docstring. Imported here only: ``shapepose predict`` starts without what the checks
     import (OmegaConf, matplotlib, DVCLive)."""
-    from shapepose.checks import fit, metric, oracle, retrieval, symmetry
+    from shapepose.checks import fit, gradients, metric, oracle, retrieval, symmetry
 
     checks = parser.add_subparsers(dest="check", required=True)
-    for module in (fit, retrieval, metric, symmetry, oracle):
+    for module in (fit, retrieval, metric, symmetry, oracle, gradients):
         doc = module.__doc__
         c = checks.add_parser(module.__name__.rsplit(".", 1)[1], help=first_sentence(doc),
                               description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -7,5 +7,7 @@ the project root, each printing Markdown tables (``docs/checks.md``).
 - ``metric``: the fitted Mahalanobis retrieval metric against its alternatives, and on CAD models
   it was not fitted on;
 - ``symmetry``: Stage I's front/back flips against the half-turn symmetry of the voxel models;
-- ``oracle``: retrieval with a perfect Stage II, the regression gap, and the pose error tails.
+- ``oracle``: retrieval with a perfect Stage II, the regression gap, and the pose error tails;
+- ``gradients``: each loss term's share of the gradient at the shared backbone, and the cosines
+  between the terms' gradients.
 """

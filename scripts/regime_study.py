@@ -13,17 +13,21 @@ Stage I between regimes).
   workspace itself, e.g. the committed default run as ``r400-cpu-s0``) is checked out in a git
   worktree sharing this repository's DVC cache; its test metrics and ``shapepose check fit``
   columns go to ``reports/regime_study/<name>.json``.
+- ``gradients``: the same checkout of each collected point without it (or the workspace, with
+  ``--workspace NAME``) runs ``shapepose check gradients`` on the claim variants with an
+  embedding and adds it to the point's record.
 - ``report``: ``reports/claims_by_regime.md`` and ``reports/figures/claims_by_regime.png`` from
   the collected points.
 
 Run from the project root of a ``dvc repro``'d workspace: ``python scripts/regime_study.py queue
 --levels 25 --regimes cpu long --seeds 0 1 2``, ``dvc queue start -j 2``, then ``python
-scripts/regime_study.py collect`` and ``report``; ``dvc exp show`` lists the points.
+scripts/regime_study.py collect``, ``gradients`` and ``report``; ``dvc exp show`` lists the points.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -31,6 +35,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import yaml
@@ -43,6 +48,10 @@ POINTS = Path("reports/regime_study")
 TABLE = Path("reports/claims_by_regime.md")
 FIGURE = Path("reports/figures/claims_by_regime.png")
 TARGETS = [f"evaluate@{v}" for v in STUDY_VARIANTS]
+#: What ``collect`` reads of an experiment, and what ``gradients`` reads besides.
+FIT_OUTPUTS = ["prepare", *(f"train_regressor@{v}" for v in STUDY_VARIANTS)]
+GRADIENT_OUTPUTS = [*FIT_OUTPUTS, "pretrain", "embed_targets"]
+EMBEDDING_VARIANTS = [v for v in STUDY_VARIANTS if not v.startswith("noemb")]
 BIN = Path(sys.executable).parent
 
 
@@ -128,8 +137,10 @@ def save(record: dict) -> None:
         f"{m['retrieval']['mean']['top1']:.3f}" for v, m in record["test"].items()))
 
 
-def collect_experiment(name: str, sha: str, n: int) -> dict:
-    """Check ``sha`` out in a worktree sharing this repository's DVC cache and collect it."""
+@contextlib.contextmanager
+def checked_out(name: str, sha: str, targets: list[str]) -> Iterator[Path]:
+    """Experiment ``sha`` (the point ``name``) in a git worktree sharing this repository's DVC
+    cache, with the outputs of ``targets`` checked out; removed afterwards."""
     point = Point.parse(name)
     params = yaml.safe_load(_run(["git", "show", f"{sha}:params.yaml"]))
     if wrong := params_mismatch(point, params):
@@ -141,11 +152,19 @@ def collect_experiment(name: str, sha: str, n: int) -> dict:
         try:
             _run(["dvc", "config", "--local", "cache.dir", str(cache)], cwd=tree)
             _run(["dvc", "config", "--local", "cache.type", "hardlink,copy"], cwd=tree)
-            _run(["dvc", "checkout", "prepare", *(f"train_regressor@{v}" for v in STUDY_VARIANTS)],
-                 cwd=tree)
-            return collect_point(tree, name, n)
+            _run(["dvc", "checkout", *targets], cwd=tree)
+            yield tree
         finally:
             _run(["git", "worktree", "remove", "--force", str(tree)])
+
+
+def gradients_of(root: Path, n: int) -> dict:
+    """``shapepose check gradients --json`` of the claim variants with an embedding in ``root``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "gradients.json"
+        _run(["shapepose", "check", "gradients", "--variants", *EMBEDDING_VARIANTS, "--n", str(n),
+              "--json", str(out)], cwd=root)
+        return json.loads(out.read_text())
 
 
 def collect(args: argparse.Namespace) -> None:
@@ -158,7 +177,30 @@ def collect(args: argparse.Namespace) -> None:
     done = collected()
     for name, sha in sorted(experiments().items()):
         if Point.parse(name) and name not in done:
-            save(collect_experiment(name, sha, args.n))
+            with checked_out(name, sha, FIT_OUTPUTS) as tree:
+                save(collect_point(tree, name, args.n))
+
+
+def gradients(args: argparse.Namespace) -> None:
+    """Add ``shapepose check gradients`` to each collected point that lacks it (the point's
+    experiment checked out, or the workspace for ``--workspace NAME``)."""
+    records = {p.stem: json.loads(p.read_text()) for p in sorted(POINTS.glob("*.json"))}
+    todo = [args.workspace] if args.workspace else [n for n, r in records.items() if "gradients" not in r]
+    shas = experiments()
+    for name in todo:
+        if name not in records:
+            sys.exit(f"{POINTS / f'{name}.json'}: not collected (run `collect` first)")
+        if name == args.workspace:
+            measured = gradients_of(Path.cwd(), args.n)
+        elif name in shas:
+            with checked_out(name, shas[name], GRADIENT_OUTPUTS) as tree:
+                measured = gradients_of(tree, args.n)
+        else:
+            print(f"{name}: no experiment of that name here; skipped")
+            continue
+        with atomic_path(POINTS / f"{name}.json") as tmp:
+            tmp.write_text(json.dumps({**records[name], "gradients": measured}, indent=2) + "\n")
+        print(f"{name}: gradients of {measured['objects']} training objects")
 
 
 def report(args: argparse.Namespace) -> None:
@@ -178,9 +220,12 @@ def main(argv: list[str] | None = None) -> None:
     c = sub.add_parser("collect", help="collect the finished points")
     c.add_argument("--workspace", metavar="NAME", help="collect the workspace itself as NAME")
     c.add_argument("--n", type=int, default=1500, help="training objects of the fit column")
+    g = sub.add_parser("gradients", help="add the loss terms' gradients to the collected points")
+    g.add_argument("--workspace", metavar="NAME", help="measure the workspace itself as NAME")
+    g.add_argument("--n", type=int, default=512, help="training objects to differentiate on")
     sub.add_parser("report", help="write the report and the figure")
     args = parser.parse_args(argv)
-    {"queue": queue, "collect": collect, "report": report}[args.command](args)
+    {"queue": queue, "collect": collect, "gradients": gradients, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":

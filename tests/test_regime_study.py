@@ -79,7 +79,8 @@ def _claim_rows(report: str, level: int, regime: str, claim: str) -> dict[str, l
 
 def test_the_report_calls_a_claim_that_holds_one_that_fails_and_a_tie(tmp_path: Path) -> None:
     records = ([_record(25, "wide", seed, 0.0) for seed in range(3)]
-               + [_record(25, "cpu", seed, 4.0) for seed in range(3)] + [_record(100, "cpu", 1, 2.0)])
+               + [_record(25, "cpu", seed, 4.0) for seed in range(3)] + [_record(100, "cpu", 1, 2.0)]
+               + [_record(100, "long", seed, 0.0) for seed in (0, 2)])
     report = claims_by_regime(records)
     emb = _claim_rows(report, 25, "wide", "the embedding helps pose and retrieval")
     assert emb["MedErr ↓"][5:7] == ["+3.0 ± 0.3", "**holds**"]
@@ -90,6 +91,9 @@ def test_the_report_calls_a_claim_that_holds_one_that_fails_and_a_tie(tmp_path: 
     assert dis["Top-1 ↑"][6] == "**holds**" and dis["MedErr ↓"][6] == "**tie**"
     single = _claim_rows(report, 100, "cpu", "the embedding helps pose and retrieval")
     assert single["MedErr ↓"][5:7] == ["+3.0", "one seed"]
+    # two seeds give a spread but no verdict: a claim is called over three
+    two = _claim_rows(report, 100, "long", "the embedding helps pose and retrieval")
+    assert two["MedErr ↓"][5].startswith("+3.0 ± ") and two["MedErr ↓"][6] == "2 seeds"
     # the bins claims need variants the study does not train: absent, not called on nothing
     assert "32 bins beat 1 bin" not in report
     # the variants table: mean ± SE over the seeds, the fit beside, one seed without a spread
@@ -113,3 +117,34 @@ def test_the_committed_report_is_the_generators_output_of_the_committed_points()
     assert records, "no committed points"
     assert (ROOT / "reports/claims_by_regime.md").read_text() == claims_by_regime(
         [r for r in records if r["level"] is not None]), "run `python scripts/regime_study.py report`"
+
+
+def _gradients(embed_share: float, cosine: float) -> dict:
+    """A ``shapepose check gradients --json`` record of the three study variants."""
+    def place(share: float, cos: float | None) -> dict:
+        pair = None if cos is None else [cos, 0.01]
+        return {"values": {}, "shares": {"embed": share},
+                "cosines": {"embed|rotation": pair, "embed|cls": pair, "cls|rotation": [0.0, 0.01]}}
+    variants = {v: {state: {"weights": place(0.0 if v == "noemb-b32" else embed_share * k,
+                                             None if v == "noemb-b32" else cosine * k),
+                            "feature": place(0.0, None)}
+                    for k, state in ((1, "init"), (2, "trained"))} for v in
+                ("noemb-b32", "entangled-b32", "full-b32")}
+    return {"objects": 256, "variants": variants}
+
+
+def test_the_report_tabulates_the_gradients_of_the_points_that_have_them() -> None:
+    """The gradient table: mean ± SE over a point's seeds for the variants with an embedding; a
+    (level, regime) with a seed not yet measured is left out, and without any measured the table
+    is absent."""
+    measured = [{**_record(25, "cpu", seed, 0.0), "gradients": _gradients(0.1 + 0.01 * seed, -0.2)}
+                for seed in range(3)]
+    unmeasured = [_record(100, "cpu", 0, 0.0), {**_record(100, "cpu", 1, 0.0),
+                                                "gradients": _gradients(0.5, 0.5)}]
+    report = claims_by_regime(measured + unmeasured)
+    assert "| 25 | cpu | 3 | full-b32 | init | 0.110 ± 0.006 | -0.200 ± 0.000 | -0.200 ± 0.000 | " \
+           "0.000 ± 0.000 |" in report
+    assert "| 25 | cpu | 3 | entangled-b32 | trained | 0.220 ± 0.012 | -0.400 ± 0.000 |" in report
+    assert "| 25 | cpu | 3 | noemb-b32 | init |" not in report
+    assert "| 100 | cpu | 2 | full-b32 | init |" not in report
+    assert "Where the shared backbone's updates come from" not in claims_by_regime(unmeasured)

@@ -5,10 +5,12 @@ a wide, longer-trained one, each point over whole-pipeline seeds.
 A *point* is one experiment (``dvc exp run``): a level of images per model, a regime and a seed,
 named ``r<level>-<regime>-s<seed>``. Its record (``reports/regime_study/<name>.json``, written by
 ``collect``) holds the claim variants' test metrics (``metrics/eval/<variant>.json``) and their fit
-on training objects and held-out validation images (``shapepose check fit``). A claim at a
+on training objects and held-out validation images (``shapepose check fit``), and, once
+``gradients`` has run on it, each loss term's gradient at the backbone (``shapepose check
+gradients``, under ``"gradients"``). A claim at a
 (level, regime) is decided over its seeds by :func:`shapepose.reporting.claims.verdict`: the gain
-of the means beyond two standard errors of the difference holds or fails, else a tie; with one
-seed it is not called.
+of the means beyond two standard errors of the difference holds or fails, else a tie; with fewer
+than :data:`MIN_SEEDS` seeds it is not called.
 """
 
 from __future__ import annotations
@@ -41,6 +43,14 @@ REGIMES: dict[str, dict[str, object]] = {
 }
 #: The figures of a claim: MedErr, Acc_π/6 and the headline Top-1 (L2 for an embedding variant).
 CLAIM_FIGURES = (0, 1, 2)
+#: The seeds a point needs for its claims to be called (fewer: the gain is shown, not called).
+MIN_SEEDS = 3
+#: The gradient measurements the report tabulates, at the backbone's weights: the embedding term's
+#: share of the six terms' gradient norms, and its cosine with the rotation and the shape terms.
+GRADIENT_COLUMNS = (("embed share", ("shares", "embed")),
+                    ("cos(embed, rotation)", ("cosines", "embed|rotation")),
+                    ("cos(embed, cls)", ("cosines", "embed|cls")),
+                    ("cos(cls, rotation)", ("cosines", "cls|rotation")))
 _NAME = re.compile(r"^r(?P<level>\d+)-(?P<regime>[a-z]+)-s(?P<seed>\d+)$")
 
 
@@ -112,6 +122,38 @@ def _gain(better: np.ndarray, worse: np.ndarray, lower_is_better: bool) -> float
     return float(worse.mean() - better.mean() if lower_is_better else better.mean() - worse.mean())
 
 
+def _gradient_values(group: Sequence[Mapping], variant: str, state: str,
+                     where: tuple[str, str]) -> np.ndarray:
+    """One gradient measurement at the backbone's weights over a group's seeds (a cosine's value
+    without its standard error over batches; NaN where a term is absent)."""
+    values = []
+    for rec in group:
+        kind, key = where
+        value = rec["gradients"]["variants"][variant][state]["weights"][kind][key]
+        values.append(np.nan if value is None else value[0] if isinstance(value, list) else value)
+    return np.array(values, dtype=float)
+
+
+def gradient_table(records: Sequence[Mapping]) -> list[str]:
+    """Markdown lines: at each (level, regime) whose every seed was measured, each embedding
+    variant's :data:`GRADIENT_COLUMNS` at its initialisation and trained, mean ± SE over seeds."""
+    lines = ["| Images/model | Regime | Seeds | Variant | State | "
+             + " | ".join(title for title, _ in GRADIENT_COLUMNS) + " |",
+             "|---|---|---|---|---|" + "---|" * len(GRADIENT_COLUMNS)]
+    for (level, regime), group in _groups(records).items():
+        if any("gradients" not in rec for rec in group):
+            continue
+        for variant in STUDY_VARIANTS[1:]:
+            if any(variant not in rec["gradients"]["variants"] for rec in group):
+                continue
+            for state in ("init", "trained"):
+                cells = [_mean_se(_gradient_values(group, variant, state, where), 3)
+                         for _, where in GRADIENT_COLUMNS]
+                lines.append(f"| {level} | {regime} | {len(group)} | {variant} | {state} | "
+                             + " | ".join(cells) + " |")
+    return lines if len(lines) > 2 else []
+
+
 def claims_by_regime(records: Sequence[Mapping]) -> str:
     """The Markdown report: every variant's test and fit figures at each (level, regime), then each
     embedding claim's gain ± SE and verdict on test, with the gain on training objects beside."""
@@ -122,8 +164,8 @@ def claims_by_regime(records: Sequence[Mapping]) -> str:
              "database embedding for a variant with an embedding, the classifier for `noemb`. "
              "Each cell is the mean ± standard error over the seeds (whole-pipeline reseeds: "
              "dataset, Stage I, `pretrain`, Stage II). A claim holds or fails where its gain "
-             "exceeds two standard errors of the difference, else it is a tie; one seed is not "
-             "called.", "", "Each variant at each point, on test and on its training objects (fit):", "",
+             "exceeds two standard errors of the difference, else it is a tie; a point with fewer "
+             "than three seeds is not called.", "", "Each variant at each point, on test and on its training objects (fit):", "",
              "| Images/model | Regime | Seeds | Variant | MedErr ↓ | Acc_π/6 ↑ | Top-1 ↑ | "
              "Top-1 by classifier ↑ | fit MedErr | fit Acc_π/6 | fit Top-1 |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -154,9 +196,16 @@ def claims_by_regime(records: Sequence[Mapping]) -> str:
                     cell, call = f"{_gain(a, b, lower):+.{digits}f}", "one seed"
                 else:
                     gain, se, call = verdict(a, b, lower)
-                    cell, call = f"{gain:+.{digits}f} ± {se:.{digits}f}", f"**{call}**"
+                    cell = f"{gain:+.{digits}f} ± {se:.{digits}f}"
+                    call = f"**{call}**" if len(group) >= MIN_SEEDS else f"{len(group)} seeds"
                 lines.append(f"| {level} | {regime} | {len(group)} | {claim} | {title} | {cell} | "
                              f"{call} | {fit_gain:+.{digits}f} |")
+    if gradients := gradient_table(records):
+        lines += ["", "Where the shared backbone's updates come from (`shapepose check gradients`: "
+                  "each weighted loss term's gradient at the backbone's weights on training "
+                  "objects, at the initialisation Stage II starts from and trained; embed share: "
+                  "the embedding term's norm over the six terms' norms; rotation: bin + delta):",
+                  "", *gradients]
     return "\n".join(lines) + "\n"
 
 

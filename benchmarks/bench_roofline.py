@@ -188,8 +188,9 @@ def timed_parts(step: Step, dtype: torch.dtype | None, steps: int) -> dict[str, 
     return {p: statistics.median(v) for p, v in times.items()}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def step_arguments(doc: str) -> argparse.ArgumentParser:
+    """The command line of a benchmark of the three training steps (this one, bench_compile)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=6)
     parser.add_argument("--batch", type=int, default=64)
@@ -197,7 +198,18 @@ def main() -> None:
     parser.add_argument("--backbone", default="resnet10s4", help="regressor.backbone")
     parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                         help="device.precision (auto: bf16 where the CPU has bf16 instructions)")
-    args = parser.parse_args()
+    return parser
+
+
+def training_steps(args: argparse.Namespace) -> list[Callable[[], Step]]:
+    """Builders of the Stage I, ``pretrain`` and Stage II steps at ``args``' sizes."""
+    return [lambda: stage1_step(args.batch),
+            lambda: pretrain_step(args.batch, args.size, args.backbone),
+            lambda: stage2_step(args.batch, args.size, args.backbone)]
+
+
+def main() -> None:
+    args = step_arguments(__doc__).parse_args()
     set_threads(args.threads)
     dtype = resolve_dtype(args.precision, torch.device("cpu"))
     flags = cpu_flags()
@@ -210,9 +222,7 @@ def main() -> None:
     print("| step | batch | GFLOPs / sample | data ms | forward ms | backward ms | optimiser ms | "
           "step ms | GFLOP/s per thread | of peak |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for build in (lambda: stage1_step(args.batch),
-                  lambda: pretrain_step(args.batch, args.size, args.backbone),
-                  lambda: stage2_step(args.batch, args.size, args.backbone)):
+    for build in training_steps(args):
         torch.manual_seed(0)
         step = build()
         flops = flops_per_step(step, dtype)

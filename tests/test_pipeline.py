@@ -385,7 +385,7 @@ def test_check_gradients_measures_every_term_of_every_variant_at_init_and_traine
         smoke: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
     """`shapepose check gradients`: for each trained variant, at its initialisation and trained,
-    at the backbone feature and weights, shares of the six terms that sum to one, no embedding
+    at the backbone feature and weights, mean shares of the six terms that sum to one, no embedding
     term (and no cosine with it) without an embedding, and the printed rows the JSON's."""
     params = yaml.safe_load((smoke / "params.yaml").read_text())
     out = tmp_path / "gradients.json"
@@ -398,15 +398,16 @@ def test_check_gradients_measures_every_term_of_every_variant_at_init_and_traine
         for places in states.values():
             assert sorted(places) == ["feature", "weights"]
             for m in places.values():
-                assert np.isclose(sum(m["shares"].values()), 1.0)
-                assert (m["shares"]["embed"] > 0) == embedded
+                shares = {name: mean for name, (mean, _se) in m["shares"].items()}
+                assert np.isclose(sum(shares.values()), 1.0)
+                assert (shares["embed"] > 0) == embedded
                 assert (m["cosines"]["embed|rotation"] is not None) == embedded
                 assert all(c is None or -1 <= c[0] <= 1 for c in m["cosines"].values())
     rows = _table(printed, "| variant | state | at |")
     assert [(r[0], r[1], r[2]) for r in rows] == [
         (v, state, at) for v in measured["variants"] for state in ("init", "trained")
         for at in ("feature", "weights")]
-    full = measured["variants"]["full-b32"]["trained"]["weights"]["shares"]["embed"]
+    full = measured["variants"]["full-b32"]["trained"]["weights"]["shares"]["embed"][0]
     assert rows[[r[:3] for r in rows].index(["full-b32", "trained", "weights"])][3].startswith(
         f"{full:.1%}")
     stderr = _refused(smoke, monkeypatch, capsys, "gradients", "--variants", "no-such-variant")

@@ -35,7 +35,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import yaml
@@ -112,11 +112,7 @@ def collect_point(root: Path, name: str, n: int) -> dict:
     objects per model, and the claim variants' test metrics and fit columns."""
     params = yaml.safe_load((root / "params.yaml").read_text())
     variants = [v for v in STUDY_VARIANTS if (root / "metrics/eval" / f"{v}.json").is_file()]
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "fit.json"
-        _run(["shapepose", "check", "fit", "--variants", *variants, "--n", str(n), "--json",
-              str(out)], cwd=root)
-        columns = json.loads(out.read_text())
+    columns = check_json(root, "fit", variants, n)
     counts = json.loads((root / "metrics/prepare.json").read_text())
     point = Point.parse(name)
     return {"name": name, "level": point.level if point else None,
@@ -158,12 +154,12 @@ def checked_out(name: str, sha: str, targets: list[str]) -> Iterator[Path]:
             _run(["git", "worktree", "remove", "--force", str(tree)])
 
 
-def gradients_of(root: Path, n: int) -> dict:
-    """``shapepose check gradients --json`` of the claim variants with an embedding in ``root``."""
+def check_json(root: Path, check: str, variants: Sequence[str], n: int) -> dict:
+    """What ``shapepose check <check> --variants ... --n N --json`` writes, run in ``root``."""
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "gradients.json"
-        _run(["shapepose", "check", "gradients", "--variants", *EMBEDDING_VARIANTS, "--n", str(n),
-              "--json", str(out)], cwd=root)
+        out = Path(tmp) / f"{check}.json"
+        _run(["shapepose", "check", check, "--variants", *variants, "--n", str(n), "--json",
+              str(out)], cwd=root)
         return json.loads(out.read_text())
 
 
@@ -191,10 +187,10 @@ def gradients(args: argparse.Namespace) -> None:
         if name not in records:
             sys.exit(f"{POINTS / f'{name}.json'}: not collected (run `collect` first)")
         if name == args.workspace:
-            measured = gradients_of(Path.cwd(), args.n)
+            measured = check_json(Path.cwd(), "gradients", EMBEDDING_VARIANTS, args.n)
         elif name in shas:
             with checked_out(name, shas[name], GRADIENT_OUTPUTS) as tree:
-                measured = gradients_of(tree, args.n)
+                measured = check_json(tree, "gradients", EMBEDDING_VARIANTS, args.n)
         else:
             print(f"{name}: no experiment of that name here; skipped")
             continue

@@ -123,7 +123,7 @@ def _gradients(embed_share: float, cosine: float) -> dict:
     """A ``shapepose check gradients --json`` record of the three study variants."""
     def place(share: float, cos: float | None) -> dict:
         pair = None if cos is None else [cos, 0.01]
-        return {"values": {}, "shares": {"embed": share},
+        return {"values": {}, "shares": {"embed": [share, 0.001]},
                 "cosines": {"embed|rotation": pair, "embed|cls": pair, "cls|rotation": [0.0, 0.01]}}
     variants = {v: {state: {"weights": place(0.0 if v == "noemb-b32" else embed_share * k,
                                              None if v == "noemb-b32" else cosine * k),

@@ -124,14 +124,11 @@ def _gain(better: np.ndarray, worse: np.ndarray, lower_is_better: bool) -> float
 
 def _gradient_values(group: Sequence[Mapping], variant: str, state: str,
                      where: tuple[str, str]) -> np.ndarray:
-    """One gradient measurement at the backbone's weights over a group's seeds (a cosine's value
-    without its standard error over batches; NaN where a term is absent)."""
-    values = []
-    for rec in group:
-        kind, key = where
-        value = rec["gradients"]["variants"][variant][state]["weights"][kind][key]
-        values.append(np.nan if value is None else value[0] if isinstance(value, list) else value)
-    return np.array(values, dtype=float)
+    """One gradient measurement at the backbone's weights over a group's seeds: each seed's mean
+    over batches (``[mean, SE]`` in the record; NaN where a term is absent)."""
+    kind, key = where
+    return np.array([np.nan if (m := rec["gradients"]["variants"][variant][state]["weights"][kind][key])
+                     is None else m[0] for rec in group], dtype=float)
 
 
 def gradient_table(records: Sequence[Mapping]) -> list[str]:

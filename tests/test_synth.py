@@ -362,18 +362,30 @@ def _has_avx2() -> bool:
         return False
 
 
+def _other_machine() -> dict[str, str]:
+    """The environment of another x86-64 CPU, as far as the libraries let one CPU stand in:
+    OpenBLAS's Sandy Bridge kernels (AVX without FMA: they round a product otherwise than the FMA
+    kernels of Haswell, Zen or SkylakeX, whichever this CPU has), NumPy's baseline elementwise loops
+    instead of those it dispatches for this CPU (AVX2, AVX-512), and a 128-bit software rasteriser
+    (Mesa's llvmpipe compiles its shaders for the host's vector width)."""
+    from numpy._core import _multiarray_umath
+
+    return {"OPENBLAS_CORETYPE": "Sandybridge", "LP_NATIVE_VECTOR_WIDTH": "128",
+            "NPY_DISABLE_CPU_FEATURES": " ".join(_multiarray_umath.__cpu_dispatch__)}
+
+
 @pytest.mark.skipif(not _has_avx2(), reason="needs an x86-64 CPU with AVX2 (OpenBLAS's Haswell kernels)")
-def test_what_synthesize_and_prepare_write_does_not_depend_on_the_blas_kernel(tmp_path: Path) -> None:
-    """OpenBLAS picks its kernels by CPU (SkylakeX on an AVX512 Intel, Haswell on an AMD Zen 3 or
-    an Intel laptop), and they round a matrix product differently: the annotations and the instance
-    table must not depend on them. This CPU's own kernels against the Haswell ones stand in for two
-    machines (on a CPU whose own are Haswell's, the two runs are the same and show nothing)."""
+def test_what_synthesize_and_prepare_write_does_not_depend_on_the_cpus_kernels(tmp_path: Path) -> None:
+    """OpenBLAS picks its kernels by CPU (SkylakeX on an AVX-512 Intel, Haswell or Zen on an AMD
+    Zen 3), NumPy its elementwise loops, llvmpipe its vector width, and each may round otherwise:
+    the images, the annotations and the instance table must not depend on them. This CPU's own
+    kernels against :func:`_other_machine`'s stand in for two machines. The check can fail: with
+    ``geometry.rotations.matmul`` as a BLAS ``a @ b`` the two digests differ (checked on an AMD
+    Zen 3, whose own kernels use FMA as the Intel Ice Lake's do)."""
     digests = set()
-    for core in (None, "Haswell"):
-        env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
-        if core:
-            env["OPENBLAS_CORETYPE"] = core
-        run = subprocess.run([sys.executable, "-c", _DIGEST_SCRIPT, str(tmp_path / (core or "own"))],
+    for name, extra in (("own", {}), ("other", _other_machine())):
+        env = {k: v for k, v in os.environ.items() if k not in _other_machine()} | extra
+        run = subprocess.run([sys.executable, "-c", _DIGEST_SCRIPT, str(tmp_path / name)],
                              env=env, capture_output=True, text=True)
         assert run.returncode == 0, run.stderr[-3000:]
         digests.add(run.stdout.strip().splitlines()[-1])

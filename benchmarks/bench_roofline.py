@@ -17,8 +17,11 @@ stages' optimiser (`train.schedule.make_optimizer`) and memory layouts:
 The peak per core is the CPU's vector arithmetic at its nominal clock (the "@ x.xxGHz" of its model
 name, else the kernel's current MHz): fp32, 2 FMA units x lanes (16 with AVX-512, 8 with AVX2) x 2
 FLOPs; bf16, AMX's 1,024 multiply-adds a cycle, or AVX512-BF16's 2 x 32. Turbo clocks and a single
-FMA unit (some Xeon Silver parts) move it by up to 2x: the fraction is an order of magnitude, not a
-measurement of the hardware.
+FMA unit (some Xeon Silver parts) move it by up to 2x, and a virtual machine may report no nominal
+clock at all: the fraction is an order of magnitude, not a measurement of the hardware. So the
+table also sets each step against a measured ceiling, the rate of one large matrix product
+(2,048², best of 5) in the same precision on the same threads: what the core's best-tuned kernel
+reaches, whatever the clock.
 
 Run: `python benchmarks/bench_roofline.py [--threads 1] [--steps 6] [--precision auto|fp32|bf16]`
 (one thread, as each stage of `make repro` runs).
@@ -188,6 +191,20 @@ def timed_parts(step: Step, dtype: torch.dtype | None, steps: int) -> dict[str, 
     return {p: statistics.median(v) for p, v in times.items()}
 
 
+def gemm_rate(dtype: torch.dtype | None, n: int = 2048, repeats: int = 5) -> float:
+    """FLOP/s of one ``n x n`` matrix product in ``dtype`` (fp32 when None), best of ``repeats``:
+    the ceiling a convolution lowered to matrix products can reach on these threads."""
+    a = torch.randn(n, n, dtype=dtype or torch.float32)
+    b = torch.randn(n, n, dtype=dtype or torch.float32)
+    torch.mm(a, b)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        torch.mm(a, b)
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n ** 3 / best
+
+
 def step_arguments(doc: str) -> argparse.ArgumentParser:
     """The command line of a benchmark of the three training steps (this one, bench_compile)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
@@ -217,11 +234,13 @@ def main() -> None:
     ghz = nominal_ghz()
     peak = per_cycle * (ghz or float("nan")) * 1e9
     precision = "bf16" if dtype == torch.bfloat16 else "fp32"
+    gemm = gemm_rate(dtype) / args.threads
     print(f"precision {precision}, {args.threads} thread(s); peak per core {peak / 1e9:.0f} GFLOP/s "
-          f"({how}, at {ghz} GHz nominal)\n")
+          f"({how}, at {f'{ghz:.2f}' if ghz else 'an unknown'} GHz nominal); a 2,048² matrix product {gemm / 1e9:.1f} GFLOP/s "
+          f"per thread ({gemm / peak:.0%} of that peak)\n")
     print("| step | batch | GFLOPs / sample | data ms | forward ms | backward ms | optimiser ms | "
-          "step ms | GFLOP/s per thread | of peak |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "step ms | GFLOP/s per thread | of peak | of the matrix product |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for build in training_steps(args):
         torch.manual_seed(0)
         step = build()
@@ -230,7 +249,8 @@ def main() -> None:
         rate = flops / (parts["forward"] + parts["backward"]) / args.threads
         cells = " | ".join(f"{parts[p] * 1e3:.1f}" for p in PHASES)
         print(f"| {step.name} | {step.batch} | {flops / step.batch / 1e9:.2f} | {cells} | "
-              f"{sum(parts.values()) * 1e3:.1f} | {rate / 1e9:.1f} | {rate / peak:.1%} |", flush=True)
+              f"{sum(parts.values()) * 1e3:.1f} | {rate / 1e9:.1f} | {rate / peak:.1%} | "
+              f"{rate / gemm:.0%} |", flush=True)
     print("\nGFLOP/s per thread = the counted FLOPs of forward and backward / their time; the data "
           "and optimiser columns do no counted FLOPs.")
 

@@ -10,10 +10,10 @@ Run: `python scripts/compare_runs.py metrics/eval reports/hosts/amd-zen3-fp32/ev
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
+from compare_sweeps import compare_main
 from shapepose.errors import DataError
 
 FIGURES = (("MedErr °", ("pose", "mean", "med_err_deg"), ".1f"),
@@ -59,12 +59,7 @@ def comparison(a: Path, b: Path, names: tuple[str, str]) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("a", type=Path, help="a folder of metrics/eval/<variant>.json")
-    parser.add_argument("b", type=Path)
-    parser.add_argument("--names", nargs=2, default=("A", "B"))
-    args = parser.parse_args()
-    print("\n".join(comparison(args.a, args.b, tuple(args.names))))
+    compare_main(__doc__, comparison, "a folder of metrics/eval/<variant>.json")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ Run: `python scripts/compare_sweeps.py A/seed_sweep.md B/seed_sweep.md [--names 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -98,13 +99,20 @@ def comparison(a: Path, b: Path, names: tuple[str, str]) -> list[str]:
     return lines
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("a", type=Path)
-    parser.add_argument("b", type=Path)
+def compare_main(doc: str, compare: Callable[[Path, Path, tuple[str, str]], list[str]],
+                 what: str) -> None:
+    """The command line of a comparison of two inputs (``A B [--names A B]``): prints the lines
+    ``compare`` makes of them (this script's, ``compare_runs.py``'s)."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    parser.add_argument("a", type=Path, help=what)
+    parser.add_argument("b", type=Path, help=what)
     parser.add_argument("--names", nargs=2, default=("A", "B"))
     args = parser.parse_args()
-    print("\n".join(comparison(args.a, args.b, tuple(args.names))))
+    print("\n".join(compare(args.a, args.b, tuple(args.names))))
+
+
+def main() -> None:
+    compare_main(__doc__, comparison, "a seed sweep report (reports/seed_sweep.md)")
 
 
 if __name__ == "__main__":

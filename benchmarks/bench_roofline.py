@@ -235,9 +235,10 @@ def main() -> None:
     peak = per_cycle * (ghz or float("nan")) * 1e9
     precision = "bf16" if dtype == torch.bfloat16 else "fp32"
     gemm = gemm_rate(dtype) / args.threads
+    clock = f"{ghz:.2f} GHz" if ghz else "an unknown clock"
     print(f"precision {precision}, {args.threads} thread(s); peak per core {peak / 1e9:.0f} GFLOP/s "
-          f"({how}, at {f'{ghz:.2f}' if ghz else 'an unknown'} GHz nominal); a 2,048² matrix product {gemm / 1e9:.1f} GFLOP/s "
-          f"per thread ({gemm / peak:.0%} of that peak)\n")
+          f"({how}, at {clock}); a 2,048² matrix product {gemm / 1e9:.1f} GFLOP/s per thread "
+          f"({gemm / peak:.0%} of that peak)\n")
     print("| step | batch | GFLOPs / sample | data ms | forward ms | backward ms | optimiser ms | "
           "step ms | GFLOP/s per thread | of peak | of the matrix product |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -125,9 +125,14 @@ def collect_point(root: Path, name: str, n: int) -> dict:
                for column in ("test", "fit", "validation")}}
 
 
-def save(record: dict) -> None:
-    with atomic_path(POINTS / f"{record['name']}.json") as tmp:
+def write_record(name: str, record: dict) -> None:
+    """Write the point ``name``'s record to ``reports/regime_study/<name>.json``, atomically."""
+    with atomic_path(POINTS / f"{name}.json") as tmp:
         tmp.write_text(json.dumps(record, indent=2) + "\n")
+
+
+def save(record: dict) -> None:
+    write_record(record["name"], record)
     print(f"collected {record['name']}: " + ", ".join(
         f"{v} {m['pose']['mean']['med_err_deg']:.1f}° / {m['pose']['mean']['acc_pi6']:.3f} / "
         f"{m['retrieval']['mean']['top1']:.3f}" for v, m in record["test"].items()))
@@ -194,8 +199,7 @@ def gradients(args: argparse.Namespace) -> None:
         else:
             print(f"{name}: no experiment of that name here; skipped")
             continue
-        with atomic_path(POINTS / f"{name}.json") as tmp:
-            tmp.write_text(json.dumps({**records[name], "gradients": measured}, indent=2) + "\n")
+        write_record(name, {**records[name], "gradients": measured})
         print(f"{name}: gradients of {measured['objects']} training objects")
 
 

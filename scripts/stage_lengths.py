@@ -28,21 +28,21 @@ CURVES = "plots/metrics/val"
 @dataclass(frozen=True)
 class Stage:
     """A training stage: its name in the stage times, its params section (``epochs``), the folder
-    of its runs' DVCLive logs (each run a subfolder, or the folder itself) and the validation
-    figures to read (file stem -> label)."""
+    of its DVCLive logs (one subfolder a run, or with ``one_run`` the folder itself) and the
+    validation figures to read (file stem -> label)."""
 
     name: str
     params: str
     logs: str
     figures: dict[str, str]
-    runs: tuple[str, ...] | None = None      # None: every subfolder; (): the folder itself
+    one_run: bool = False
 
 
 STAGES = (
     Stage("train_embedding", "embedding", "metrics/train/embedding",
           {"pose_med_err_deg": "pose MedErr °", "pose_acc_pi6": "pose Acc_π/6",
            "shape_retrieval_rotated_top1": "shape Top-1 (rotated)"}),
-    Stage("pretrain", "pretrain", "metrics/train/pretrain", {"top1": "Top-1"}, runs=()),
+    Stage("pretrain", "pretrain", "metrics/train/pretrain", {"top1": "Top-1"}, one_run=True),
     Stage("train_regressor", "regressor", "metrics/train/regressor",
           {"med_err_deg": "MedErr °", "acc_pi6": "Acc_π/6", "top1": "Top-1"}),
 )
@@ -92,9 +92,11 @@ def stage_rows(root: Path) -> list[list[str]]:
         runs, seconds = times[stage.name]
         per_epoch = seconds / runs / epochs
         logs = root / stage.logs
-        names = stage.runs if stage.runs is not None else tuple(
-            sorted(p.name for p in logs.iterdir() if (p / CURVES).is_dir()) if logs.is_dir() else ())
-        for run in names or ("",):
+        runs = [""] if stage.one_run else sorted(p.relative_to(logs).parts[0]
+                                                 for p in logs.glob(f"*/{CURVES}"))
+        if not runs:
+            raise DataError(f"{logs}: no run's {CURVES}/ (run `dvc repro` first)")
+        for run in runs:
             for stem, label in stage.figures.items():
                 curve = read_curve(logs / run / CURVES / f"{stem}.tsv")
                 values = " · ".join(f"{e}: {v:.3g}" for e, v in curve)

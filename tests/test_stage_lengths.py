@@ -3,6 +3,7 @@ changes and what it costs, on a constructed run root in the files' real formats.
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -66,4 +67,11 @@ def test_a_curve_not_in_dvclives_format_is_an_error_naming_it(tmp_path: Path) ->
     bad = root / "metrics/train/regressor/full-b32/plots/metrics/val/top1.tsv"
     bad.write_text("epoch,top1\n0,0.5\n")
     with pytest.raises(DataError, match="expected a DVCLive curve"):
+        load_script("stage_lengths").stage_rows(root)
+
+
+def test_a_stage_without_any_runs_logs_is_an_error_naming_its_folder(tmp_path: Path) -> None:
+    root = _root(tmp_path)
+    shutil.rmtree(root / "metrics/train/regressor")
+    with pytest.raises(DataError, match="metrics/train/regressor: no run's"):
         load_script("stage_lengths").stage_rows(root)
